@@ -1,0 +1,22 @@
+"""afr-newton: adaptive fall-recovery controllers for quadrupeds on complex terrain, on NVIDIA Newton.
+
+Data flow (one module per step): ``terrain`` -> ``scene`` (Newton model) -> ``kernels`` (Warp) ->
+``env`` -> ``networks`` / ``ppo`` / ``storage`` / ``runner`` -> ``evaluate`` / ``export`` / ``cli``.
+Heavy modules are imported on first use, so ``import afr_newton`` stays cheap.
+"""
+
+__version__ = "0.1.0"
+
+__all__ = ["FallRecoveryEnv", "config", "__version__"]
+
+
+def __getattr__(name):
+    if name == "FallRecoveryEnv":
+        from .env import FallRecoveryEnv
+
+        return FallRecoveryEnv
+    if name == "config":
+        from . import config
+
+        return config
+    raise AttributeError(f"module 'afr_newton' has no attribute {name!r}")

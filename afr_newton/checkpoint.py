@@ -1,0 +1,74 @@
+"""Checkpoints: atomic writes, a format version, the config inside, and weights-only loading.
+
+A checkpoint is a dict of tensors and builtins only, so ``torch.load(weights_only=True)`` reads it
+(no arbitrary pickle). Writing goes to a temporary file in the same folder, is flushed to disk and then
+renamed over the target, so a crash never leaves a half-written checkpoint.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+FORMAT = "afr-newton-checkpoint"
+VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing, corrupt, or from an incompatible version/config."""
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {"format": FORMAT, "version": VERSION, **payload}
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(data, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist; pass the path of a model_*.pt written by 'afr-newton train'")
+    try:
+        data = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(
+            f"checkpoint {path} could not be read ({type(exc).__name__}: {exc}); it is corrupt or not an "
+            "afr-newton checkpoint. Use an earlier model_*.pt from the same run folder."
+        ) from exc
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not an afr-newton checkpoint (no '{FORMAT}' header)")
+    if data.get("version") != VERSION:
+        raise CheckpointError(
+            f"{path} has checkpoint format version {data.get('version')}, this afr-newton reads version {VERSION}; "
+            "retrain, or load it with the afr-newton release that wrote it"
+        )
+    return data
+
+
+def latest_checkpoint(run_dir: str | os.PathLike) -> Path | None:
+    """The model_<iteration>.pt with the highest iteration in ``run_dir``, or None."""
+    run_dir = Path(run_dir)
+    best, best_it = None, -1
+    for p in run_dir.glob("model_*.pt"):
+        try:
+            it = int(p.stem.split("_", 1)[1])
+        except ValueError:
+            continue
+        if it > best_it:
+            best, best_it = p, it
+    return best

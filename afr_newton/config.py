@@ -1,0 +1,452 @@
+"""Every number of the paper, and every choice we made where the paper is silent, in one place.
+
+Each field that comes from the paper names its table or section. Fields the paper does not give say why
+we chose the value. Variants are factory functions at the bottom (``go1_train``, ``afr_raw``, ``ppo``,
+``play``) that copy and edit a default config; nothing is rewritten behind the user's back
+(no ``__post_init__`` overrides), ``validate()`` only checks.
+
+Paper: Lu, Dong, Ma, Zhang, Lu, "Learning an Adaptive Fall Recovery Controller for Quadrupeds on
+Complex Terrains" (``../shared/paper/afr-paper.tex``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+# ---------------------------------------------------------------------------------------------------
+# Rewards (Table I)
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class RewardWeights:
+    """Weights w_i of the 13 reward terms, Table I of the paper. Order is the column order of the
+    reward tensor ``info["reward_terms"]`` (see ``REWARD_TERMS``)."""
+
+    base_orientation: float = -0.5  # g_xy^2
+    upright_orientation: float = 6.0  # exp(-(g_z + 1)^2 / (2 eps^2))
+    target_height: float = 1.0  # exp(-(h_target - h)^2)
+    feet_on_ground: float = 0.3  # sum_i 1[foot i in contact]
+    target_posture: float = 4.0  # exp(-||q - q_stand||^2) if |g_z + 1| < eps
+    action: float = -1.0e-2  # ||a_t||^2
+    joint_torques: float = -5.0e-4  # ||tau||^2
+    joint_acceleration: float = -2.5e-6  # ||qdd||^2
+    joint_velocity: float = -1.0e-2  # ||qd||^2
+    base_ground_contact: float = -0.2  # 1[trunk touches terrain]
+    position_limits: float = -1.0  # count of joints outside the soft position limits
+    angular_velocity_limit: float = -0.1  # sum_j clip(|qd_j| - 0.8 qd_max_j, 0, 1)
+    action_smoothing: float = -0.05  # ||a_t - a_{t-1}||^2 + ||a_t - 2 a_{t-1} + a_{t-2}||^2
+
+
+REWARD_TERMS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(RewardWeights))
+
+
+@dataclass
+class RewardParams:
+    """Constants inside the Table I equations that the paper leaves open. Each says why."""
+
+    # epsilon of the upright term and of the target-posture gate. 0.1 on |g_z + 1| is a tilt of about
+    # 26 degrees: wide enough that the posture reward switches on before the success test (18 deg).
+    upright_epsilon: float = 0.1
+    # exp(-((h_target - h) / sigma)^2). sigma = 1 m is the paper's form exactly (it differs by ~5%
+    # between lying and standing); 0.1 is a documented sharper option.
+    target_height_sigma: float = 1.0
+    # Soft joint-velocity limit fraction of the Angular Velocity Limit term (the issue's reading).
+    joint_velocity_soft_fraction: float = 0.8
+    # Per-joint clip of the Angular Velocity Limit term, rad/s (the issue's reading).
+    joint_velocity_excess_clip: float = 1.0
+    # Position Limits counts joints outside this fraction of the URDF range (legged_gym's
+    # soft_dof_pos_limit idea; 0.95 leaves the folded q_init inside the soft range).
+    soft_position_fraction: float = 0.95
+    # Multiply every weighted term by the policy dt (legged_gym convention, which the MoRAL reward
+    # set the paper inherits from follows): keeps returns O(10) so the value function trains well.
+    scale_by_dt: bool = True
+    # Contact-force threshold for "foot in contact" and "trunk touches", N.
+    contact_force_threshold: float = 1.0
+
+
+# ---------------------------------------------------------------------------------------------------
+# Domain randomization (Table II)
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Range:
+    low: float
+    high: float
+
+    def validate(self, name: str) -> None:
+        if not (self.low <= self.high):
+            raise ValueError(f"{name}: low ({self.low}) must be <= high ({self.high}); swap the bounds")
+
+
+@dataclass
+class DomainRandomization:
+    """Per-world randomization drawn at every reset, Table II in its absolute units.
+
+    ``None`` for a mass range means "keep the robot's nominal link mass" (the ``payload`` preset).
+    Gains and motor strength are drawn per leg (3 factors x 4 legs = the 12 K_PD entries of eta)."""
+
+    payload: Range = field(default_factory=lambda: Range(-2.5, 2.5))  # kg, Table II
+    kp_factor: Range = field(default_factory=lambda: Range(0.9, 1.1))  # Table II
+    kd_factor: Range = field(default_factory=lambda: Range(0.9, 1.1))  # Table II
+    motor_strength: Range = field(default_factory=lambda: Range(0.9, 1.1))  # Table II
+    com_shift: Range = field(default_factory=lambda: Range(-0.05, 0.05))  # m (Table II: +-50 mm)
+    trunk_mass: Range | None = field(default_factory=lambda: Range(4.0, 28.0))  # kg, Table II
+    hip_mass: Range | None = field(default_factory=lambda: Range(0.3, 0.7))  # kg, Table II
+    thigh_mass: Range | None = field(default_factory=lambda: Range(0.4, 4.0))  # kg, Table II
+    calf_mass: Range | None = field(default_factory=lambda: Range(0.1, 0.8))  # kg, Table II
+    # Friction: the paper gives none; legged_gym's default friction_range.
+    friction: Range = field(default_factory=lambda: Range(0.5, 1.25))
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            r = getattr(self, f.name)
+            if r is not None:
+                r.validate(f"DomainRandomization.{f.name}")
+        for name in ("trunk_mass", "hip_mass", "thigh_mass", "calf_mass"):
+            r = getattr(self, name)
+            if r is not None and r.low <= 0.0:
+                raise ValueError(f"DomainRandomization.{name}: masses must be > 0 kg, got {r.low}")
+        for name in ("kp_factor", "kd_factor", "motor_strength", "friction"):
+            if getattr(self, name).low < 0.0:
+                raise ValueError(f"DomainRandomization.{name}: must be >= 0")
+
+
+def randomization_preset(name: str) -> DomainRandomization:
+    """Named randomization presets.
+
+    - ``table2``: every row of Table II (the training default).
+    - ``payload``: nominal link masses, payload in [-2.5, 2.5] kg, gains/strength/CoM randomized:
+      the condition of Table III ("success rate ... with varying payloads").
+    - ``none``: nominal robot, friction 1.0 (tests, deterministic checks).
+    """
+    if name == "table2":
+        return DomainRandomization()
+    if name == "payload":
+        return DomainRandomization(trunk_mass=None, hip_mass=None, thigh_mass=None, calf_mass=None)
+    if name == "none":
+        z = lambda v: Range(v, v)  # noqa: E731
+        return DomainRandomization(
+            payload=z(0.0), kp_factor=z(1.0), kd_factor=z(1.0), motor_strength=z(1.0), com_shift=z(0.0),
+            trunk_mass=None, hip_mass=None, thigh_mass=None, calf_mass=None, friction=z(1.0),
+        )
+    raise ValueError(f"unknown randomization preset {name!r}; choose one of 'table2', 'payload', 'none'")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Terrain (Curriculum Learning section)
+# ---------------------------------------------------------------------------------------------------
+
+TERRAIN_TYPES: tuple[str, ...] = (
+    "slope", "discrete_obstacles", "stairs", "single_gaps", "air_beams", "beams", "sparse_stones", "dense_stones",
+)
+EVAL_TERRAIN_TYPES: tuple[str, ...] = ("uneven", "cantilever_beams")  # sim-to-sim section, never trained on
+
+
+@dataclass
+class TerrainRanges:
+    """d in [0, 1] maps linearly from the easy end (first) to the hard end (second). Curriculum section
+    of the paper unless marked."""
+
+    slope_deg: tuple[float, float] = (0.0, 45.0)
+    obstacle_height: tuple[float, float] = (0.05, 0.30)  # m
+    stair_height: tuple[float, float] = (0.05, 0.25)  # m
+    stair_depth: tuple[float, float] = (0.50, 0.20)  # m (shallower is harder)
+    gap_width: tuple[float, float] = (0.10, 0.50)  # m
+    air_beam_width: tuple[float, float] = (0.30, 0.10)  # m
+    air_beam_height: tuple[float, float] = (0.10, 0.50)  # m above the ground
+    # Beams: the paper gives no numbers; our choice (issue 3).
+    beam_width: tuple[float, float] = (0.40, 0.15)  # m
+    beam_spacing: tuple[float, float] = (0.10, 0.40)  # m
+    sparse_stone_size: tuple[float, float] = (0.25, 0.15)  # m across
+    sparse_stone_gap: tuple[float, float] = (0.30, 0.50)  # m
+    dense_stone_size: tuple[float, float] = (0.40, 0.15)  # m across
+    dense_stone_gap: tuple[float, float] = (0.10, 0.30)  # m
+    # Evaluation-only terrains (sim-to-sim section): +-0.25 m uneven ground; cantilever beams.
+    uneven_amplitude: float = 0.25  # m
+    cantilever_width: tuple[float, float] = (0.30, 0.15)  # m (our choice)
+
+
+@dataclass
+class TerrainCfg:
+    """The static terrain grid: rows are difficulty levels, columns terrain types (legged_gym layout)."""
+
+    types: tuple[str, ...] = ("flat",)  # "flat", "all", or names from TERRAIN_TYPES / EVAL_TERRAIN_TYPES
+    num_levels: int = 10
+    tile_size: float = 4.0  # m, square tiles
+    seed: int = 0
+    ranges: TerrainRanges = field(default_factory=TerrainRanges)
+    # Depth of gaps / height of stone and beam tops above the ground plane, m (our choice: deeper than
+    # a Go1 leg is long, 0.43 m, so a leg that slips falls in rather than touching the floor).
+    feature_height: float = 0.45
+    # Curriculum: worlds start at levels in [0, max_init_level].
+    max_init_level: int = 3
+    curriculum: bool = True
+
+
+# ---------------------------------------------------------------------------------------------------
+# Environment
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ObsScales:
+    """Observation scaling (legged_gym's obs_scales; the paper gives none). Applied in the kernel and
+    written into the export spec."""
+
+    ang_vel: float = 0.25
+    gravity: float = 1.0
+    dof_pos: float = 1.0
+    dof_vel: float = 0.05
+    action: float = 1.0
+    height_map: float = 5.0
+    height_map_clip: float = 1.0  # m, before scaling: base-relative heights clipped to [-clip, clip]
+
+
+@dataclass
+class SuccessCfg:
+    """Stable standing (issue 2 reading of the paper's "stable standing posture")."""
+
+    max_gravity_z: float = -0.95  # g_z <= -0.95: tilt under ~18 deg
+    min_height_fraction: float = 0.8  # base height above terrain >= 0.8 x nominal standing height
+    max_lin_speed: float = 0.3  # m/s
+    max_ang_speed: float = 0.5  # rad/s
+    hold_steps: int = 100  # Implementation Details: 100 consecutive steps of stable standing
+
+
+@dataclass
+class ResetCfg:
+    """Supine start poses (Implementation Details: "Episodes begin with a random supine position")."""
+
+    max_tilt_deg: float = 30.0  # tilt of the upside-down base away from exactly supine
+    joint_noise: float = 0.3  # rad, uniform around q_init, clipped to the joint limits
+    max_drop: float = 0.05  # m: lowest point of the robot within this height above the terrain
+    spawn_xy_jitter: float = 0.1  # m around the chosen spawn point
+
+
+@dataclass
+class ContactCfg:
+    """Contact buffer sizing. Undersized buffers drop contacts silently in Newton; we size from the
+    world count and count overflow on the device."""
+
+    per_world: int = 128  # rigid contacts budgeted per world
+    soft_contact_margin: float = 0.01  # m
+
+
+@dataclass
+class SolverCfg:
+    """MuJoCo Warp solver settings (our choice: few iterations, the RL habit of mjlab/Playground)."""
+
+    iterations: int = 10
+    ls_iterations: int = 20
+    solver: str = "newton"
+    integrator: str = "implicitfast"
+    cone: str = "pyramidal"
+
+
+@dataclass
+class EnvCfg:
+    robot: str = "go1"
+    num_envs: int = 64
+    device: str | None = None  # None: cuda if available else cpu
+    seed: int = 0
+    sim_dt: float = 0.005  # s; decimation 4 -> 50 Hz policy (legged_gym convention)
+    decimation: int = 4
+    episode_length: int = 350  # Implementation Details: 350 timesteps (7 s at 50 Hz)
+    action_scale: float = 0.5  # q* = q_init + s a; the paper writes s = 1, we default to 0.5 (issue 2)
+    history_length: int = 5  # H = 5 (Estimator Encoder section)
+    rewards: RewardWeights = field(default_factory=RewardWeights)
+    reward_params: RewardParams = field(default_factory=RewardParams)
+    randomization: DomainRandomization = field(default_factory=DomainRandomization)
+    terrain: TerrainCfg = field(default_factory=TerrainCfg)
+    obs_scales: ObsScales = field(default_factory=ObsScales)
+    success: SuccessCfg = field(default_factory=SuccessCfg)
+    reset: ResetCfg = field(default_factory=ResetCfg)
+    contacts: ContactCfg = field(default_factory=ContactCfg)
+    solver: SolverCfg = field(default_factory=SolverCfg)
+    # Start level and in the stand pose instead of supine (tests of the success logic, play).
+    spawn_upright: bool = False
+    use_cuda_graph: bool = True
+
+    @property
+    def policy_dt(self) -> float:
+        return self.sim_dt * self.decimation
+
+    def validate(self) -> None:
+        if not isinstance(self.num_envs, int) or self.num_envs <= 0:
+            raise ValueError(f"EnvCfg.num_envs must be a positive integer, got {self.num_envs!r}")
+        if self.sim_dt <= 0.0 or self.decimation < 1:
+            raise ValueError("EnvCfg.sim_dt must be > 0 and EnvCfg.decimation >= 1")
+        if self.episode_length < 1 or self.success.hold_steps < 1:
+            raise ValueError("EnvCfg.episode_length and SuccessCfg.hold_steps must be >= 1")
+        if self.history_length < 1:
+            raise ValueError("EnvCfg.history_length must be >= 1")
+        if self.action_scale <= 0.0:
+            raise ValueError("EnvCfg.action_scale must be > 0")
+        if self.reward_params.upright_epsilon <= 0.0 or self.reward_params.target_height_sigma <= 0.0:
+            raise ValueError("RewardParams.upright_epsilon and target_height_sigma must be > 0")
+        if not (0.0 < self.reward_params.soft_position_fraction <= 1.0):
+            raise ValueError("RewardParams.soft_position_fraction must be in (0, 1]")
+        if self.terrain.num_levels < 1 or self.terrain.tile_size <= 1.0:
+            raise ValueError("TerrainCfg.num_levels must be >= 1 and tile_size > 1 m")
+        if self.contacts.per_world < 1:
+            raise ValueError("ContactCfg.per_world must be >= 1")
+        self.randomization.validate()
+
+
+# ---------------------------------------------------------------------------------------------------
+# Networks and learner (Adaptive Fall Recovery Controller section; PPO defaults of rsl_rl/legged_gym)
+# ---------------------------------------------------------------------------------------------------
+
+VARIANTS: tuple[str, ...] = ("afr", "afr_raw", "ppo")
+
+
+@dataclass
+class NetworkCfg:
+    variant: str = "afr"  # afr | afr_raw | ppo (Compared Methods section)
+    estimator_hidden: tuple[int, ...] = (256, 128)
+    latent_dim: int = 16  # z_hat
+    height_encoder_hidden: tuple[int, ...] = (128, 64)
+    height_feature_dim: int = 32  # h^c
+    actor_hidden: tuple[int, ...] = (512, 256, 128)
+    critic_hidden: tuple[int, ...] = (512, 256, 128)
+    activation: str = "elu"
+    # Actor std: "network" (sigma_theta(o^a_t), the paper) or "learned" (a learned constant vector).
+    std_mode: str = "network"
+    init_std: float = 1.0
+    min_std: float = 0.05
+
+    def validate(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
+        if self.std_mode not in ("network", "learned"):
+            raise ValueError(f"NetworkCfg.std_mode must be 'network' or 'learned', got {self.std_mode!r}")
+        if self.activation not in ("elu", "relu", "tanh", "silu"):
+            raise ValueError(f"NetworkCfg.activation {self.activation!r} not one of elu, relu, tanh, silu")
+
+
+@dataclass
+class PPOCfg:
+    """rsl_rl / legged_gym defaults for 4096 robots (issue 4)."""
+
+    num_steps_per_env: int = 24
+    num_mini_batches: int = 4
+    num_learning_epochs: int = 5
+    clip_param: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    learning_rate: float = 1.0e-3
+    schedule: str = "adaptive"  # adaptive | fixed
+    desired_kl: float = 0.01
+    value_loss_coef: float = 1.0
+    use_clipped_value_loss: bool = True
+    entropy_coef: float = 0.01
+    max_grad_norm: float = 1.0
+    estimator_loss_coef: float = 1.0  # weight of loss_reg = MSE(m_hat, m) (Estimator Encoder section)
+    # The estimator regresses masses normalised by their randomization range to [-1, 1].
+    normalize_mass_targets: bool = True
+    empirical_normalization: bool = True
+
+    def validate(self) -> None:
+        if self.num_steps_per_env < 1 or self.num_mini_batches < 1 or self.num_learning_epochs < 1:
+            raise ValueError("PPOCfg: num_steps_per_env, num_mini_batches, num_learning_epochs must be >= 1")
+        if self.schedule not in ("adaptive", "fixed"):
+            raise ValueError(f"PPOCfg.schedule must be 'adaptive' or 'fixed', got {self.schedule!r}")
+        if not (0.0 < self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
+            raise ValueError("PPOCfg.gamma must be in (0, 1] and lam in [0, 1]")
+        if self.learning_rate < 0.0:
+            raise ValueError("PPOCfg.learning_rate must be >= 0")
+
+
+@dataclass
+class TrainCfg:
+    env: EnvCfg = field(default_factory=EnvCfg)
+    network: NetworkCfg = field(default_factory=NetworkCfg)
+    ppo: PPOCfg = field(default_factory=PPOCfg)
+    iterations: int = 1500
+    save_interval: int = 50
+    log_dir: str = "runs"
+    run_name: str = ""
+
+    def validate(self) -> None:
+        self.env.validate()
+        self.network.validate()
+        self.ppo.validate()
+        if self.iterations < 0 or self.save_interval < 1:
+            raise ValueError("TrainCfg.iterations must be >= 0 and save_interval >= 1")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Variants: factory functions that edit a default config
+# ---------------------------------------------------------------------------------------------------
+
+
+def go1_train(*, num_envs: int = 4096, terrain: tuple[str, ...] = ("all",)) -> TrainCfg:
+    """The paper's training setup: Go1, Table II randomization, all 8 terrains, AFR networks."""
+    cfg = TrainCfg()
+    cfg.env.num_envs = num_envs
+    cfg.env.terrain.types = terrain
+    return cfg
+
+
+def afr_raw(cfg: TrainCfg | None = None) -> TrainCfg:
+    cfg = dataclasses.replace(cfg or go1_train())
+    cfg.network = dataclasses.replace(cfg.network, variant="afr_raw")
+    return cfg
+
+
+def ppo(cfg: TrainCfg | None = None) -> TrainCfg:
+    cfg = dataclasses.replace(cfg or go1_train())
+    cfg.network = dataclasses.replace(cfg.network, variant="ppo")
+    return cfg
+
+
+def play(cfg: EnvCfg | None = None, *, randomization: str = "payload") -> EnvCfg:
+    """Evaluation: Table III condition (payload preset), no curriculum."""
+    cfg = dataclasses.replace(cfg or EnvCfg())
+    cfg.randomization = randomization_preset(randomization)
+    cfg.terrain = dataclasses.replace(cfg.terrain, curriculum=False)
+    return cfg
+
+
+# ---------------------------------------------------------------------------------------------------
+# (de)serialisation for checkpoints and export: plain dicts of builtins (weights-only safe)
+# ---------------------------------------------------------------------------------------------------
+
+
+def to_dict(cfg) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def _from_dict(cls, data):
+    if data is None:
+        return None
+    kwargs = {}
+    hints = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in data.items():
+        if key not in hints:
+            raise ValueError(f"config field {cls.__name__}.{key} is unknown to this version of afr_newton")
+        default = getattr(cls(), key) if _has_default(cls) else None
+        if dataclasses.is_dataclass(default) and isinstance(value, dict):
+            value = _from_dict(type(default), value)
+        elif key in ("payload", "kp_factor", "kd_factor", "motor_strength", "com_shift", "trunk_mass",
+                     "hip_mass", "thigh_mass", "calf_mass", "friction") and isinstance(value, dict):
+            value = Range(**value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def _has_default(cls) -> bool:
+    try:
+        cls()
+        return True
+    except TypeError:
+        return False
+
+
+def train_cfg_from_dict(data: dict) -> TrainCfg:
+    return _from_dict(TrainCfg, data)

@@ -1,0 +1,635 @@
+"""FallRecoveryEnv: N quadrupeds recovering from supine starts on Newton, every per-step quantity from
+Warp kernels, handed to torch zero-copy.
+
+Spec (the paper's Method and Experiments sections; issue 2's readings):
+
+- Worlds: ``num_envs`` copies of the robot, one per Newton world, on one shared static terrain.
+- Episode: starts supine (base upside down, random yaw, tilt up to ``ResetCfg.max_tilt_deg``, joints
+  around q_init), lowest point 0-5 cm above the terrain at a spawn point of the world's tile. Ends by
+  **success** once stable standing (``SuccessCfg``) has held ``hold_steps`` = 100 consecutive steps, by
+  **time-out** after ``episode_length`` = 350 steps (7 s at 50 Hz), or when the physics of the world
+  goes non-finite (reset at once and counted, never returned). Done worlds reset inside ``step``.
+- Action a_t (12, policy joint order of the RobotSpec): q* = q_init + s a_t, s = ``action_scale``;
+  tau = strength * (k_p (q* - q) - k_d qd) clipped at the effort limits, every physics substep.
+- Observation o_t (42) = [omega_b * 0.25 (3), g_b (3), (q - q_init) (12), qd * 0.05 (12), a_{t-1} (12)]
+  (scales in ``ObsScales``), omega and g in the base frame, a_{t-1} the raw policy output.
+- History (N, H * 42): the last H = 5 observations, oldest first; at a reset all H frames are the new
+  episode's first observation.
+- Critic state (N, 265) = [o_t (42), eta (36), h (187)]:
+  eta = [m (4): trunk + payload, hip, thigh, calf [kg] | K_PD (12): per leg FR, FL, RR, RL the kp
+  factor, kd factor, motor strength | CoM offset of the trunk (3) [m] | mu (1) | foot contacts (4) |
+  foot contact forces (12): per foot the world-frame force [N]];
+  h: 17 x 11 points at 0.1 m around the base, yaw-aligned, x-major, terrain height minus base height
+  [m] clipped to +-1 m and scaled by 5.
+- Reward: the 13 terms of Table I (``kernels/rewards.py``), weighted, times dt.
+
+``step`` returns ``obs, critic_state, rewards, dones, info``; the tensors are views of the env's buffers
+(overwritten by the next step: copy what you keep). ``info`` holds ``obs_history``, ``time_outs``
+(1.0 where the episode ended by time-out or success: both bootstrap), ``successes``, ``recovery_time``
+[s] (valid where successes), ``reward_terms`` (N, 13), ``episode_sums`` (N, 13; valid where done),
+``terminal_critic_state`` (the critic state before the reset, for bootstrapping), ``levels``,
+``terrain_types``, ``torques`` (N, 12) and the device-side counters ``nonfinite_worlds``,
+``nonfinite_actions`` and ``contact_overflows``; ``check_health()`` reads those once per rollout.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import torch
+import warp as wp
+
+import newton
+
+from .config import REWARD_TERMS, EnvCfg
+from .kernels import actuation, contacts, height_map, observations, randomization, resets, rewards, state, terminations
+from .kernels.observations import CRITIC_DIM, ETA_DIM, HEIGHT_DIM, OBS_DIM
+from .robots import RobotSpec, get_robot
+from .scene import Scene, build_scene
+from .terrain import TerrainGrid
+
+RAY_HEIGHT = 1.0  # m above the base where height-map rays start
+
+
+class ContactOverflowError(RuntimeError):
+    pass
+
+
+class NonFiniteError(RuntimeError):
+    pass
+
+
+def default_device() -> str:
+    return "cuda:0" if wp.is_cuda_available() else "cpu"
+
+
+@wp.kernel
+def _yaw_kernel(base_quat: wp.array[wp.quat], yaw: wp.array[float]):
+    w = wp.tid()
+    fwd = wp.quat_rotate(base_quat[w], wp.vec3(1.0, 0.0, 0.0))
+    yaw[w] = wp.atan2(fwd[1], fwd[0])
+
+
+@wp.kernel
+def _masks_kernel(
+    done: wp.array[int],
+    nonfinite: wp.array[int],
+    world_mask: wp.array[wp.bool],
+    nonfinite_count: wp.array[int],
+):
+    w = wp.tid()
+    world_mask[w] = done[w] != 0
+    if nonfinite[w] != 0:
+        wp.atomic_add(nonfinite_count, 0, 1)
+
+
+@wp.kernel
+def _record_episode_kernel(
+    done: wp.array[int],
+    episode_sums: wp.array2d[float],
+    final_sums: wp.array2d[float],
+):
+    w, k = wp.tid()
+    if done[w] != 0:
+        final_sums[w, k] = episode_sums[w, k]
+
+
+class FallRecoveryEnv:
+    """Vectorized fall-recovery task. See the module docstring for the full specification."""
+
+    num_obs = OBS_DIM
+    num_eta = ETA_DIM
+    num_height = HEIGHT_DIM
+    num_critic_obs = CRITIC_DIM
+    num_actions = 12
+
+    def __init__(self, cfg: EnvCfg, *, terrain: TerrainGrid | None = None, robot: RobotSpec | None = None):
+        cfg.validate()
+        self.cfg = cfg
+        self.spec = robot or get_robot(cfg.robot)
+        self.device = cfg.device or default_device()
+        if self.device.startswith("cuda") and not wp.is_cuda_available():
+            raise ValueError(f"device {self.device!r} requested but CUDA is not available; use device='cpu'")
+        self.num_envs = cfg.num_envs
+        self.history_length = cfg.history_length
+        self.policy_dt = cfg.policy_dt
+        self.max_episode_length = cfg.episode_length
+        self.terrain = terrain or TerrainGrid.build(cfg.terrain)
+        with wp.ScopedDevice(self.device):
+            self.scene: Scene = build_scene(cfg, self.spec, self.terrain, self.device)
+            self._allocate()
+        self.torch_device = torch.device("cuda", wp.get_device(self.device).ordinal) if self.device.startswith("cuda") else torch.device("cpu")
+        self._views()
+        self._graph = None
+        self._use_graph = bool(cfg.use_cuda_graph and self.device.startswith("cuda"))
+        self.reset()
+
+    # ----------------------------------------------------------------------------------------------
+    # buffers
+    # ----------------------------------------------------------------------------------------------
+    def _allocate(self) -> None:
+        cfg, spec, sc = self.cfg, self.spec, self.scene
+        n, nj, dev = self.num_envs, self.num_actions, self.device
+        z = lambda *shape, dtype=float: wp.zeros(shape if len(shape) > 1 else shape[0], dtype=dtype, device=dev)  # noqa: E731
+        m = sc.model
+        self.state_0 = m.state()
+        self.state_1 = m.state()
+        self.control = m.control()
+        self.control.joint_f.zero_()
+
+        self.policy_to_coord = wp.array(sc.policy_to_coord, dtype=int, device=dev)
+        self.policy_to_dof = wp.array(sc.policy_to_dof, dtype=int, device=dev)
+        arr = lambda v: wp.array(np.asarray(v, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
+        self.q_init = arr(spec.q_init)
+        self.q_stand = arr(spec.q_stand)
+        self.kp = arr(spec.kp)
+        self.kd = arr(spec.kd)
+        self.effort_limit = arr(spec.effort_limit)
+        self.qd_max = arr(spec.velocity_limit)
+        lo = np.asarray(spec.joint_lower, dtype=np.float64)
+        hi = np.asarray(spec.joint_upper, dtype=np.float64)
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * cfg.reward_params.soft_position_fraction
+        self.q_lower = arr(lo)
+        self.q_upper = arr(hi)
+        self.soft_lower = arr(mid - half)
+        self.soft_upper = arr(mid + half)
+        w = cfg.rewards
+        self.reward_weights = arr([getattr(w, name) for name in REWARD_TERMS])
+
+        # actions and torques
+        self.actions_in = z(n, nj)
+        self.actions = z(n, nj)
+        self.actions_prev = z(n, nj)
+        self.actions_prev2 = z(n, nj)
+        self.torques = z(n, nj)
+        # compact robot state
+        self.base_pos = z(n, dtype=wp.vec3)
+        self.base_quat = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)).astype(np.float32), dtype=wp.quat, device=dev)
+        self.base_lin_vel = z(n, dtype=wp.vec3)
+        self.base_ang_vel = z(n, dtype=wp.vec3)
+        self.base_yaw = z(n)
+        self.q = z(n, nj)
+        self.qd = z(n, nj)
+        self.qd_prev = z(n, nj)
+        self.gravity_b = z(n, dtype=wp.vec3)
+        self.nonfinite = z(n, dtype=int)
+        self.base_height = z(n)
+        self.terrain_z = z(n)
+        # contacts
+        self.foot_force = z(n, 4, dtype=wp.vec3)
+        self.trunk_force = z(n)
+        self.foot_contact = z(n, 4)
+        self.trunk_contact = z(n)
+        self.shape_role = wp.array(sc.shape_role, dtype=wp.int32, device=dev)
+        # [pipeline overflow substeps, solver capacity overflow world-substeps, nonfinite worlds,
+        #  solver iteration-limit world-substeps]
+        self.counters = z(4, dtype=wp.int32)
+        self.nonfinite_actions = z(n, dtype=int)
+        # observations
+        self.obs = z(n, OBS_DIM)
+        self.history = z(n, cfg.history_length, OBS_DIM)
+        self.heights = z(n, HEIGHT_DIM)
+        self.critic = z(n, CRITIC_DIM)
+        self.terminal_critic = z(n, CRITIC_DIM)
+        self.height_points = wp.array(height_map.height_map_points(), dtype=wp.vec2, device=dev)
+        # rewards / terminations
+        self.terms = z(n, len(REWARD_TERMS))
+        self.reward = z(n)
+        self.episode_sums = z(n, len(REWARD_TERMS))
+        self.final_sums = z(n, len(REWARD_TERMS))
+        self.episode_step = z(n, dtype=int)
+        self.stand_count = z(n, dtype=int)
+        self.stand_start = z(n, dtype=int)
+        self.success = z(n, dtype=int)
+        self.time_out = z(n, dtype=int)
+        self.done = z(n, dtype=int)
+        self.valid = z(n, dtype=int)
+        self.recovery_time = z(n)
+        self.episode_index = z(n, dtype=int)
+        self.world_mask = wp.zeros(n + 1, dtype=wp.bool, device=dev)
+        self.clearance = wp.full(n, 1.0e6, dtype=float, device=dev)
+        self.spawn_z = z(n)
+        # randomization
+        self.masses = z(n, 4)
+        self.link_masses = z(n, 4)
+        self.gain_factors = wp.ones((n, 12), dtype=float, device=dev)
+        self.com_offset = z(n, dtype=wp.vec3)
+        self.friction = z(n)
+        bpw = sc.bodies_per_world
+        self.body_group = wp.array(sc.body_group, dtype=int, device=dev)
+        self.nominal_body_mass = wp.array(m.body_mass.numpy()[:bpw], dtype=float, device=dev)
+        self.nominal_body_inertia = wp.array(m.body_inertia.numpy()[:bpw], dtype=wp.mat33, device=dev)
+        self.nominal_body_com = wp.array(m.body_com.numpy()[:bpw], dtype=wp.vec3, device=dev)
+        self.ranges = self._ranges()
+        self.nominal_masses = wp.vec4(*map(float, spec.nominal_masses))
+        # terrain assignment (columns) and curriculum level (rows)
+        t = self.terrain
+        rng = np.random.default_rng(cfg.seed)
+        types = np.arange(n) % len(t.types)
+        max_init = min(cfg.terrain.max_init_level, t.num_levels - 1)
+        levels = rng.integers(0, max_init + 1, size=n) if cfg.terrain.curriculum else rng.integers(0, t.num_levels, size=n)
+        self.types = wp.array(types.astype(np.int32), dtype=int, device=dev)
+        self.levels = wp.array(levels.astype(np.int32), dtype=int, device=dev)
+        self.spawn_points = wp.array(t.spawn_points.astype(np.float32), dtype=wp.vec3, device=dev)
+        self.all_mask = wp.ones(n, dtype=int, device=dev)
+        self.mesh_id = sc.terrain_mesh.id if sc.terrain_mesh is not None else wp.uint64(0)
+        self.has_mesh = 1 if sc.terrain_mesh is not None else 0
+
+    def _ranges(self) -> randomization.RandomizationRanges:
+        dr = self.cfg.randomization
+        r = randomization.RandomizationRanges()
+        v = lambda rg: wp.vec2(rg.low, rg.high) if rg is not None else wp.vec2(0.0, 0.0)  # noqa: E731
+        r.payload, r.kp_factor, r.kd_factor = v(dr.payload), v(dr.kp_factor), v(dr.kd_factor)
+        r.motor_strength, r.com_shift, r.friction = v(dr.motor_strength), v(dr.com_shift), v(dr.friction)
+        r.trunk_mass, r.hip_mass, r.thigh_mass, r.calf_mass = v(dr.trunk_mass), v(dr.hip_mass), v(dr.thigh_mass), v(dr.calf_mass)
+        r.use_trunk = int(dr.trunk_mass is not None)
+        r.use_hip = int(dr.hip_mass is not None)
+        r.use_thigh = int(dr.thigh_mass is not None)
+        r.use_calf = int(dr.calf_mass is not None)
+        return r
+
+    def _views(self) -> None:
+        t = wp.to_torch
+        self.obs_t = t(self.obs)
+        self.history_t = t(self.history).view(self.num_envs, -1)
+        self.critic_t = t(self.critic)
+        self.terminal_critic_t = t(self.terminal_critic)
+        self.reward_t = t(self.reward)
+        self.done_t = t(self.done)
+        self.success_t = t(self.success)
+        self.time_out_t = t(self.time_out)
+        self.actions_in_t = t(self.actions_in)
+        self.info = {
+            "obs_history": self.history_t,
+            "terminal_critic_state": self.terminal_critic_t,
+            "reward_terms": t(self.terms),
+            "episode_sums": t(self.final_sums),
+            "recovery_time": t(self.recovery_time),
+            "levels": t(self.levels),
+            "terrain_types": t(self.types),
+            "torques": t(self.torques),
+            "masses": t(self.masses),
+            "base_height": t(self.base_height),
+            "gravity": t(self.gravity_b),
+            "counters": t(self.counters),
+            "nonfinite_actions": t(self.nonfinite_actions),
+            "episode_step": t(self.episode_step),
+            "stand_count": t(self.stand_count),
+        }
+
+    # ----------------------------------------------------------------------------------------------
+    # kernel orchestration
+    # ----------------------------------------------------------------------------------------------
+    def _launch(self, kernel, dim, inputs):
+        wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
+
+    def _gather(self) -> None:
+        sc = self.scene
+        self._launch(state.gather_robot_state_kernel, self.num_envs, [
+            self.state_0.joint_q, self.state_0.joint_qd, self.policy_to_coord, self.policy_to_dof,
+            sc.coord_stride, sc.dof_stride,
+            self.base_pos, self.base_quat, self.base_lin_vel, self.base_ang_vel, self.q, self.qd, self.nonfinite,
+        ])
+        self._launch(_yaw_kernel, self.num_envs, [self.base_quat, self.base_yaw])
+        self._launch(height_map.terrain_height_kernel, self.num_envs, [
+            self.mesh_id, self.has_mesh, self.base_pos, RAY_HEIGHT, self.base_height, self.terrain_z,
+        ])
+
+    def _observe(self, mask: wp.array, use_mask: int) -> None:
+        s = self.cfg.obs_scales
+        n = self.num_envs
+        self._launch(observations.observation_kernel, n, [
+            self.base_quat, self.base_ang_vel, self.q, self.qd, self.actions, self.q_init,
+            s.ang_vel, s.gravity, s.dof_pos, s.dof_vel, s.action, mask, use_mask, self.obs, self.gravity_b,
+        ])
+        self._launch(height_map.height_map_kernel, (n, HEIGHT_DIM), [
+            self.mesh_id, self.has_mesh, self.base_pos, self.base_yaw, self.height_points, RAY_HEIGHT,
+            s.height_map_clip, s.height_map, mask, use_mask, self.heights,
+        ])
+        self._launch(observations.critic_state_kernel, n, [
+            self.obs, self.masses, self.gain_factors, self.com_offset, self.friction, self.foot_contact,
+            self.foot_force, self.heights, mask, use_mask, self.critic,
+        ])
+
+    def _physics(self) -> None:
+        sc, cfg = self.scene, self.cfg
+        n = self.num_envs
+        for sub in range(cfg.decimation):
+            self._launch(actuation.pd_control_kernel, (n, self.num_actions), [
+                self.state_0.joint_q, self.state_0.joint_qd, self.policy_to_coord, self.policy_to_dof,
+                sc.coord_stride, sc.dof_stride, self.actions, self.q_init, cfg.action_scale, self.kp, self.kd,
+                self.gain_factors, self.effort_limit, self.control.joint_f, self.torques,
+            ])
+            sc.pipeline.collide(self.state_0, sc.contacts)
+            sc.solver.step(self.state_0, self.state_1, self.control, sc.contacts, cfg.sim_dt, observables=sc.observables)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+            self._launch(contacts.count_overflow_kernel, n, [
+                sc.contacts.rigid_contact_count, sc.contacts.rigid_contact_max, sc.observables.overflow, self.counters,
+            ])
+        if cfg.decimation % 2 == 1:  # keep the graph's buffers fixed: the result always lands in state_0
+            self.state_1.assign(self.state_0)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+        self._launch(contacts.clear_contact_sensing_kernel, n, [self.foot_force, self.trunk_force])
+        self._launch(contacts.accumulate_contact_forces_kernel, sc.contacts.rigid_contact_max, [
+            sc.contacts.rigid_contact_count, sc.contacts.rigid_contact_max, sc.contacts.rigid_contact_shape0,
+            sc.contacts.rigid_contact_shape1, sc.observables.contact_f, sc.model.shape_world, self.shape_role,
+            self.foot_force, self.trunk_force,
+        ])
+        self._launch(contacts.contact_states_kernel, n, [
+            self.foot_force, self.trunk_force, cfg.reward_params.contact_force_threshold,
+            self.foot_contact, self.trunk_contact,
+        ])
+
+    def _reset_worlds(self, mask: wp.array, *, curriculum: bool = True) -> None:
+        """Reset the worlds whose ``mask`` is set (int per world); ``self.world_mask`` must match.
+        With ``curriculum`` the level moves by the episode's outcome (not at the very first reset)."""
+        sc, cfg = self.scene, self.cfg
+        n, m = self.num_envs, sc.model
+        seed = int(cfg.seed)
+        self._launch(resets.curriculum_kernel, n, [
+            mask, self.success, int(cfg.terrain.curriculum and curriculum), self.terrain.num_levels, seed, self.episode_index, self.levels,
+        ])
+        self._launch(randomization.sample_randomization_kernel, n, [
+            mask, seed, self.episode_index, self.ranges, self.nominal_masses,
+            self.masses, self.link_masses, self.gain_factors, self.com_offset, self.friction,
+        ])
+        self._launch(randomization.apply_randomization_kernel, (n, sc.bodies_per_world), [
+            mask, sc.bodies_per_world, self.body_group, self.nominal_body_mass, self.nominal_body_inertia,
+            self.nominal_body_com, self.link_masses, self.com_offset,
+            m.body_mass, m.body_inv_mass, m.body_inertia, m.body_inv_inertia, m.body_com,
+        ])
+        self._launch(randomization.apply_friction_kernel, (n, sc.shapes_per_world), [
+            mask, sc.shapes_per_world, sc.first_robot_shape, self.friction, m.shape_material_mu,
+        ])
+        sc.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+        r = cfg.reset
+        self._launch(resets.sample_pose_kernel, n, [
+            mask, seed, self.episode_index, self.levels, self.types, self.spawn_points, self.q_init,
+            self.q_lower, self.q_upper, r.joint_noise, math.radians(r.max_tilt_deg), r.spawn_xy_jitter,
+            self.policy_to_coord, self.policy_to_dof, sc.coord_stride, sc.dof_stride,
+            int(cfg.spawn_upright), self.q_stand, self.state_0.joint_q, self.state_0.joint_qd, self.spawn_z,
+        ])
+        newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.world_mask)
+        self._launch(resets.clearance_kernel, (n, sc.shapes_per_world), [
+            mask, self.mesh_id, self.has_mesh, sc.first_robot_shape, sc.shapes_per_world, m.shape_body,
+            m.shape_type, m.shape_scale, m.shape_transform, m.shape_collision_radius, self.state_0.body_q,
+            self.clearance,
+        ])
+        self._launch(resets.drop_to_terrain_kernel, n, [
+            mask, seed, self.episode_index, r.max_drop, sc.coord_stride, self.clearance, self.state_0.joint_q,
+        ])
+        newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.world_mask)
+        sc.solver.reset(self.state_0, world_mask=self.world_mask, flags=0)
+        self._launch(resets.clear_episode_kernel, n, [
+            mask, self.episode_step, self.stand_count, self.actions, self.actions_prev, self.actions_prev2,
+            self.episode_sums, self.episode_index,
+        ])
+        # contact readings of the previous episode are stale for a reset world
+        self._launch(_zero_masked_contacts_kernel, n, [mask, self.foot_force, self.foot_contact, self.trunk_contact])
+
+    def _step_device(self) -> None:
+        """Everything of one policy step, on the device, with no host synchronisation (graph-capturable)."""
+        cfg, rp, sc = self.cfg, self.cfg.reward_params, self.cfg.success
+        n = self.num_envs
+        self._launch(actuation.process_actions_kernel, (n, self.num_actions), [
+            self.actions_in, self.actions, self.actions_prev, self.actions_prev2, self.nonfinite_actions,
+        ])
+        self._physics()
+        self._gather()
+        self._observe(self.all_mask, 0)
+        self._launch(terminations.termination_kernel, n, [
+            self.gravity_b, self.base_height, self.trunk_contact, self.base_lin_vel, self.base_ang_vel,
+            self.nonfinite, sc.max_gravity_z, sc.min_height_fraction * self.spec.nominal_height,
+            sc.max_lin_speed, sc.max_ang_speed, sc.hold_steps, cfg.episode_length, cfg.policy_dt,
+            self.episode_step, self.stand_count, self.stand_start, self.success, self.time_out, self.done,
+            self.recovery_time,
+        ])
+        self._launch(_valid_kernel, n, [self.nonfinite, self.valid])
+        self._launch(rewards.reward_kernel, n, [
+            self.gravity_b, self.base_height, self.foot_contact, self.trunk_contact, self.q, self.qd, self.qd_prev,
+            self.torques, self.actions, self.actions_prev, self.actions_prev2, self.q_stand, self.soft_lower,
+            self.soft_upper, self.qd_max, self.reward_weights, rp.upright_epsilon, self.spec.nominal_height,
+            rp.target_height_sigma, rp.joint_velocity_soft_fraction, rp.joint_velocity_excess_clip,
+            cfg.policy_dt, cfg.policy_dt if rp.scale_by_dt else 1.0, self.valid,
+            self.terms, self.reward, self.episode_sums,
+        ])
+        self._launch(_record_episode_kernel, (n, len(REWARD_TERMS)), [self.done, self.episode_sums, self.final_sums])
+        wp.copy(self.terminal_critic, self.critic)
+        self._launch(_masks_kernel, n, [self.done, self.nonfinite, self.world_mask, self.counters[2:3]])
+        self._reset_worlds(self.done)
+        self._gather()
+        self._observe(self.done, 1)
+        self._launch(observations.history_kernel, (n, OBS_DIM), [self.obs, self.done, self.history])
+        wp.copy(self.qd_prev, self.qd)
+
+    # ----------------------------------------------------------------------------------------------
+    # public API
+    # ----------------------------------------------------------------------------------------------
+    def reset(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reset every world; returns (obs, critic_state)."""
+        with wp.ScopedDevice(self.device):
+            n = self.num_envs
+            self.success.zero_()
+            self.world_mask.fill_(True)
+            self._reset_worlds(self.all_mask, curriculum=False)
+            self.world_mask.zero_()
+            self._gather()
+            self._observe(self.all_mask, 0)
+            self._launch(observations.history_kernel, (n, OBS_DIM), [self.obs, self.all_mask, self.history])
+            wp.copy(self.qd_prev, self.qd)
+            self.done.zero_()
+        return self.obs_t, self.critic_t
+
+    def get_observations(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(obs, obs_history, critic_state) of the current step (views)."""
+        return self.obs_t, self.history_t, self.critic_t
+
+    def _check_actions(self, actions: torch.Tensor) -> None:
+        if not isinstance(actions, torch.Tensor):
+            raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+        if actions.dtype != torch.float32:
+            raise TypeError(f"actions must be float32, got {actions.dtype}; use actions.float()")
+        if actions.device != self.torch_device:
+            raise ValueError(f"actions are on {actions.device} but the env runs on {self.torch_device}; move them with .to()")
+
+    def step(self, actions: torch.Tensor):
+        """Advance one policy step (``decimation`` physics substeps). Returns
+        (obs (N, 42), critic_state (N, 265), rewards (N,), dones (N,) bool, info)."""
+        self._check_actions(actions)
+        with wp.ScopedDevice(self.device):
+            if self.torch_device.type == "cuda":
+                torch_stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device))
+                wp.get_stream().wait_stream(torch_stream)
+                self.actions_in_t.copy_(actions)  # same buffer every step (graph inputs are fixed)
+                wp.get_stream().wait_stream(torch_stream)
+            else:
+                self.actions_in_t.copy_(actions)
+            if self._use_graph:
+                if self._graph is None:
+                    self._capture()
+                wp.capture_launch(self._graph)
+            else:
+                self._step_device()
+            if self.torch_device.type == "cuda":
+                torch_stream.wait_stream(wp.get_stream())
+        info = dict(self.info)
+        info["time_outs"] = (self.done_t != 0) & ((self.time_out_t != 0) | (self.success_t != 0))
+        info["successes"] = self.success_t != 0
+        return self.obs_t, self.critic_t, self.reward_t, self.done_t != 0, info
+
+    def _capture(self) -> None:
+        """Warm up (compiles kernels, lets the solver allocate), then record the step as a CUDA graph.
+        The warm-up step is a real step of the episode."""
+        self._step_device()
+        try:
+            with wp.ScopedCapture(device=self.device) as capture:
+                self._step_device()
+            self._graph = capture.graph
+        except Exception as exc:  # pragma: no cover - depends on the device
+            warnings.warn(f"CUDA graph capture failed ({exc}); stepping without a graph", stacklevel=2)
+            self._use_graph = False
+
+    def check_health(self, *, raise_on_overflow: bool = True) -> dict:
+        """Read the device counters once (one host sync) and raise on contact-buffer overflow."""
+        c = self.counters.numpy()
+        report = {
+            "contact_overflow_substeps": int(c[0]),
+            "solver_overflow_world_substeps": int(c[1]),
+            "nonfinite_worlds": int(c[2]),
+            "nonfinite_actions": int(self.nonfinite_actions.numpy().sum()),
+            "solver_iteration_limit_world_substeps": int(c[3]),
+        }
+        if raise_on_overflow and (c[0] > 0 or c[1] > 0):
+            raise ContactOverflowError(
+                f"contact buffers overflowed ({report}); contacts were dropped. Raise "
+                f"EnvCfg.contacts.per_world (now {self.cfg.contacts.per_world})."
+            )
+        return report
+
+    def set_pose(self, worlds, base_pos, base_quat, joint_pos) -> None:
+        """Place worlds in a given pose at rest and start a new episode for them (tests, play, evaluation
+        from chosen poses). ``base_pos`` (k, 3) [m], ``base_quat`` (k, 4) xyzw, ``joint_pos`` (k, 12) [rad] in
+        policy order; the randomization of those worlds is kept."""
+        worlds = np.atleast_1d(np.asarray(worlds, dtype=np.int64))
+        sc = self.scene
+        q = self.state_0.joint_q.numpy().reshape(self.num_envs, sc.coord_stride)
+        qd = self.state_0.joint_qd.numpy().reshape(self.num_envs, sc.dof_stride)
+        q[worlds, 0:3] = np.asarray(base_pos, dtype=np.float32).reshape(-1, 3)
+        q[worlds, 3:7] = np.asarray(base_quat, dtype=np.float32).reshape(-1, 4)
+        q[worlds[:, None], sc.policy_to_coord[None, :]] = np.asarray(joint_pos, dtype=np.float32).reshape(-1, 12)
+        qd[worlds] = 0.0
+        mask_np = np.zeros(self.num_envs, dtype=np.int32)
+        mask_np[worlds] = 1
+        with wp.ScopedDevice(self.device):
+            self.state_0.joint_q.assign(q.ravel())
+            self.state_0.joint_qd.assign(qd.ravel())
+            mask = wp.array(mask_np, dtype=int, device=self.device)
+            self.world_mask.assign(np.append(mask_np.astype(bool), False))
+            newton.eval_fk(self.scene.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.world_mask)
+            sc.solver.reset(self.state_0, world_mask=self.world_mask, flags=0)
+            self.success.zero_()
+            self._launch(resets.clear_episode_kernel, self.num_envs, [
+                mask, self.episode_step, self.stand_count, self.actions, self.actions_prev, self.actions_prev2,
+                self.episode_sums, self.episode_index,
+            ])
+            self.world_mask.zero_()
+            self._gather()
+            self._observe(mask, 1)
+            self._launch(observations.history_kernel, (self.num_envs, OBS_DIM), [self.obs, mask, self.history])
+            wp.copy(self.qd_prev, self.qd)
+
+    def lowest_clearance(self) -> np.ndarray:
+        """Per world, the smallest gap [m] between a robot collision shape and the terrain below it."""
+        sc, m = self.scene, self.scene.model
+        with wp.ScopedDevice(self.device):
+            self.clearance.fill_(1.0e6)
+            self._launch(resets.clearance_kernel, (self.num_envs, sc.shapes_per_world), [
+                self.all_mask, self.mesh_id, self.has_mesh, sc.first_robot_shape, sc.shapes_per_world, m.shape_body,
+                m.shape_type, m.shape_scale, m.shape_transform, m.shape_collision_radius, self.state_0.body_q,
+                self.clearance,
+            ])
+            out = self.clearance.numpy().copy()
+            self.clearance.fill_(1.0e6)
+        return out
+
+    def actions_for_pose(self, joint_pos) -> torch.Tensor:
+        """The raw action whose PD target is ``joint_pos`` (12, policy order) in every world."""
+        a = (np.asarray(joint_pos, dtype=np.float32) - np.asarray(self.spec.q_init, dtype=np.float32)) / self.cfg.action_scale
+        return torch.as_tensor(np.tile(a, (self.num_envs, 1)), device=self.torch_device)
+
+    # checkpointing ---------------------------------------------------------------------------------
+    _STATE_ARRAYS = (
+        "actions", "actions_prev", "actions_prev2", "qd_prev", "history", "episode_step", "stand_count",
+        "stand_start", "episode_index", "levels", "types", "masses", "link_masses", "gain_factors", "com_offset",
+        "friction", "episode_sums", "final_sums", "obs", "critic", "heights", "success", "time_out", "done",
+        "recovery_time", "counters", "nonfinite_actions", "foot_force", "foot_contact", "trunk_contact",
+        "trunk_force", "torques",
+    )
+    _MODEL_ARRAYS = ("body_mass", "body_inv_mass", "body_inertia", "body_inv_inertia", "body_com", "shape_material_mu")
+
+    def state_dict(self) -> dict:
+        """Everything that evolves: physics state, solver warm start, randomized model, episode and
+        curriculum buffers (as CPU tensors, weights-only safe)."""
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a.numpy()))  # noqa: E731
+        out = {f"env/{k}": t(getattr(self, k)) for k in self._STATE_ARRAYS}
+        out.update({f"model/{k}": t(getattr(self.scene.model, k)) for k in self._MODEL_ARRAYS})
+        for k in ("joint_q", "joint_qd", "body_q", "body_qd"):
+            out[f"state/{k}"] = t(getattr(self.state_0, k))
+        data = self.scene.solver.mjw_data
+        out["solver/qacc_warmstart"] = t(data.qacc_warmstart)
+        out["meta/num_envs"] = torch.tensor(self.num_envs)
+        return out
+
+    def load_state_dict(self, data: dict) -> None:
+        if int(data["meta/num_envs"]) != self.num_envs:
+            raise ValueError(f"saved env has {int(data['meta/num_envs'])} worlds, this env {self.num_envs}; "
+                             "resume with the same --num-envs")
+        def put(dst, src):
+            src = src.cpu().numpy()
+            if tuple(src.shape) != tuple(dst.numpy().shape):
+                raise ValueError(f"saved env state has shape {src.shape}, expected {dst.numpy().shape}")
+            dst.assign(wp.array(src, dtype=dst.dtype, device=self.device))
+        with wp.ScopedDevice(self.device):
+            for k in self._STATE_ARRAYS:
+                put(getattr(self, k), data[f"env/{k}"])
+            for k in self._MODEL_ARRAYS:
+                put(getattr(self.scene.model, k), data[f"model/{k}"])
+            for k in ("joint_q", "joint_qd", "body_q", "body_qd"):
+                put(getattr(self.state_0, k), data[f"state/{k}"])
+            put(self.scene.solver.mjw_data.qacc_warmstart, data["solver/qacc_warmstart"])
+            self.scene.solver.notify_model_changed(
+                newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+            self._gather()
+
+    # convenience for tests, evaluation and the viewer ------------------------------------------------
+    def joint_q(self) -> np.ndarray:
+        return self.state_0.joint_q.numpy().reshape(self.num_envs, -1)
+
+    def body_q(self) -> np.ndarray:
+        return self.state_0.body_q.numpy().reshape(self.num_envs, self.scene.bodies_per_world, 7)
+
+
+@wp.kernel
+def _valid_kernel(nonfinite: wp.array[int], valid: wp.array[int]):
+    w = wp.tid()
+    valid[w] = wp.where(nonfinite[w] != 0, 0, 1)
+
+
+@wp.kernel
+def _zero_masked_contacts_kernel(
+    mask: wp.array[int],
+    foot_force: wp.array2d[wp.vec3],
+    foot_contact: wp.array2d[float],
+    trunk_contact: wp.array[float],
+):
+    w = wp.tid()
+    if mask[w] == 0:
+        return
+    for f in range(4):
+        foot_force[w, f] = wp.vec3(0.0)
+        foot_contact[w, f] = 0.0
+    trunk_contact[w] = 0.0

@@ -1,0 +1,77 @@
+"""Episode ends: success after a stretch of stable standing, time-out, or non-finite physics."""
+
+import warp as wp
+
+
+@wp.func
+def is_stable_standing(
+    g: wp.vec3,
+    height: float,
+    trunk_contact: float,
+    lin_vel: wp.vec3,
+    ang_vel: wp.vec3,
+    max_gravity_z: float,
+    min_height: float,
+    max_lin_speed: float,
+    max_ang_speed: float,
+) -> bool:
+    """Level (g_z <= max_gravity_z), tall enough above the terrain, trunk free, and nearly still."""
+    return (
+        g[2] <= max_gravity_z
+        and height >= min_height
+        and trunk_contact < 0.5
+        and wp.length(lin_vel) < max_lin_speed
+        and wp.length(ang_vel) < max_ang_speed
+    )
+
+
+@wp.kernel
+def termination_kernel(
+    gravity_b: wp.array[wp.vec3],
+    base_height: wp.array[float],
+    trunk_contact: wp.array[float],
+    base_lin_vel: wp.array[wp.vec3],
+    base_ang_vel: wp.array[wp.vec3],
+    nonfinite: wp.array[int],
+    max_gravity_z: float,
+    min_height: float,
+    max_lin_speed: float,
+    max_ang_speed: float,
+    hold_steps: int,
+    episode_length: int,
+    policy_dt: float,
+    # outputs
+    episode_step: wp.array[int],
+    stand_count: wp.array[int],
+    stand_start: wp.array[int],
+    success: wp.array[int],
+    time_out: wp.array[int],
+    done: wp.array[int],
+    recovery_time: wp.array[float],
+):
+    """Advance the episode step counter t (steps taken this episode) and the stable-standing counter.
+    The stable stretch that starts at step index t0 (0-based, the step whose result is the first stable
+    state) succeeds once it has lasted ``hold_steps`` steps; the recovery time is t0 * dt [s]: 0 for a
+    robot that is standing from its first step. Time-out after ``episode_length`` steps."""
+    w = wp.tid()
+    t = episode_step[w] + 1
+    episode_step[w] = t
+    stable = is_stable_standing(
+        gravity_b[w], base_height[w], trunk_contact[w], base_lin_vel[w], base_ang_vel[w],
+        max_gravity_z, min_height, max_lin_speed, max_ang_speed,
+    )
+    if nonfinite[w] != 0:
+        stable = False
+    if stable:
+        if stand_count[w] == 0:
+            stand_start[w] = t - 1
+        stand_count[w] = stand_count[w] + 1
+    else:
+        stand_count[w] = 0
+    ok = stand_count[w] >= hold_steps
+    out = (not ok) and t >= episode_length
+    success[w] = wp.where(ok, 1, 0)
+    time_out[w] = wp.where(out, 1, 0)
+    bad = nonfinite[w] != 0
+    done[w] = wp.where(ok or out or bad, 1, 0)
+    recovery_time[w] = wp.where(ok, float(stand_start[w]) * policy_dt, -1.0)

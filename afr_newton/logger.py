@@ -1,0 +1,61 @@
+"""Training logs: a live progress bar, a CSV file, and TensorBoard when it is installed (lazy import)."""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+
+class TrainLogger:
+    """Writes one row per iteration to ``progress.csv`` (and TensorBoard scalars), and shows a tqdm bar
+    with the headline figures. Only rank 0 of a multi-process run should own one."""
+
+    HEADLINE = ("steps_per_s", "mean_reward", "success_rate", "recovery_time", "mean_level", "estimator_rmse_kg")
+
+    def __init__(self, log_dir: str | os.PathLike, total: int, *, start: int = 0, tensorboard: bool = True,
+                 progress: bool = True):
+        self.dir = Path(log_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.csv_path = self.dir / "progress.csv"
+        self._fields: list[str] | None = None
+        if self.csv_path.exists():
+            with open(self.csv_path, newline="") as f:
+                header = next(csv.reader(f), None)
+            self._fields = header
+        self.tb = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter  # needs the tensorboard package
+
+                self.tb = SummaryWriter(log_dir=str(self.dir))
+            except Exception:  # tensorboard not installed: CSV only
+                self.tb = None
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=start, desc="train", unit="it", dynamic_ncols=True)
+
+    def log(self, iteration: int, scalars: dict[str, float]) -> None:
+        row = {"iteration": iteration, **scalars}
+        if self._fields is None:
+            self._fields = list(row.keys())
+            with open(self.csv_path, "w", newline="") as f:
+                csv.writer(f).writerow(self._fields)
+        with open(self.csv_path, "a", newline="") as f:
+            csv.writer(f).writerow([row.get(k, "") for k in self._fields])
+        if self.tb is not None:
+            for k, v in scalars.items():
+                self.tb.add_scalar(k, v, iteration)
+        if self.bar is not None:
+            post = {k: f"{scalars[k]:.3g}" for k in self.HEADLINE if k in scalars}
+            self.bar.set_postfix(post, refresh=False)
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.flush()
+            self.tb.close()
+        if self.bar is not None:
+            self.bar.close()

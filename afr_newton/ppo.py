@@ -1,0 +1,186 @@
+"""PPO learner (clipped surrogate, clipped value loss, entropy bonus, KL-adaptive learning rate) with the
+estimator's regression loss loss_reg = MSE(m_hat, m) added for the variants that have an estimator
+("Estimator Encoder" section: E_phi is trained jointly by the actor loss and loss_reg).
+
+Everything stays on the device: the learning rate is a 0-d tensor that the adaptive schedule rewrites in
+place, and ``update`` returns 0-d tensors (call ``.item()`` where you log). Multi-GPU hooks:
+``reduce_gradients(params)`` runs after ``backward`` and before clipping (e.g. an all-reduce mean of the
+gradients) and ``reduce_scalar(kl)`` averages the KL over processes so that every process adapts the
+learning rate identically. This module does not import torch.distributed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+from torch import nn
+
+from afr_newton.config import PPOCfg
+from afr_newton.networks import ActorCritic
+from afr_newton.storage import RolloutStorage
+
+#: Bounds and factor of the KL-adaptive schedule (rsl_rl convention; PPOCfg has no fields for them).
+ADAPTIVE_LR_MIN: float = 1.0e-5
+ADAPTIVE_LR_MAX: float = 1.0e-2
+ADAPTIVE_LR_FACTOR: float = 1.5
+#: Added to the mini-batch advantage std before dividing.
+ADVANTAGE_EPS: float = 1.0e-8
+
+GradientReducer = Callable[[Sequence[nn.Parameter]], None]
+ScalarReducer = Callable[[torch.Tensor], torch.Tensor]
+
+
+def ppo_losses(new_log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantages: torch.Tensor,
+               values: torch.Tensor, old_values: torch.Tensor, returns: torch.Tensor, entropy: torch.Tensor,
+               clip_param: float, use_clipped_value_loss: bool) -> dict[str, torch.Tensor]:
+    """The PPO loss terms for one mini-batch; every input is (B,) and ``advantages`` are used as given.
+
+    Returns 0-d tensors:
+    - ``surrogate``: mean of -min(rho A, clip(rho, 1 - eps, 1 + eps) A), rho = exp(new - old);
+    - ``value``: mean of (V - R)^2, or with clipping mean of max((V - R)^2, (V_clip - R)^2),
+      V_clip = V_old + clip(V - V_old, -eps, eps);
+    - ``entropy``: mean entropy;
+    - ``clip_fraction``: fraction of samples with |rho - 1| > eps (diagnostic, no gradient).
+    """
+    ratio = torch.exp(new_log_prob - old_log_prob)
+    surrogate = -torch.min(ratio * advantages, ratio.clamp(1.0 - clip_param, 1.0 + clip_param) * advantages).mean()
+    value_error = (values - returns).square()
+    if use_clipped_value_loss:
+        values_clipped = old_values + (values - old_values).clamp(-clip_param, clip_param)
+        value_loss = torch.max(value_error, (values_clipped - returns).square()).mean()
+    else:
+        value_loss = value_error.mean()
+    clip_fraction = ((ratio - 1.0).abs() > clip_param).float().mean().detach()
+    return {"surrogate": surrogate, "value": value_loss, "entropy": entropy.mean(), "clip_fraction": clip_fraction}
+
+
+def gaussian_kl(mu_old: torch.Tensor, sigma_old: torch.Tensor, mu_new: torch.Tensor,
+                sigma_new: torch.Tensor) -> torch.Tensor:
+    """KL(N_old || N_new) of diagonal Gaussians, summed over the last (action) dimension: (B,)."""
+    return (torch.log(sigma_new / sigma_old)
+            + (sigma_old.square() + (mu_old - mu_new).square()) / (2.0 * sigma_new.square()) - 0.5).sum(-1)
+
+
+def adapt_learning_rate(lr: torch.Tensor, kl: torch.Tensor, desired_kl: float, *,
+                        min_lr: float = ADAPTIVE_LR_MIN, max_lr: float = ADAPTIVE_LR_MAX,
+                        factor: float = ADAPTIVE_LR_FACTOR) -> torch.Tensor:
+    """The adaptive schedule as a tensor expression (no host sync): kl > 2 desired -> lr / factor (floor
+    min_lr); kl < desired / 2 -> lr * factor (cap max_lr); otherwise unchanged."""
+    lower = (lr / factor).clamp(min=min_lr)
+    higher = (lr * factor).clamp(max=max_lr)
+    return torch.where(kl > 2.0 * desired_kl, lower, torch.where(kl < 0.5 * desired_kl, higher, lr))
+
+
+class PPO:
+    """PPO on an ``ActorCritic``; one Adam over all its parameters (estimator, height encoder, actor, critic)."""
+
+    def __init__(self, actor_critic: ActorCritic, cfg: PPOCfg, device: torch.device | str = "cpu", *,
+                 reduce_gradients: GradientReducer | None = None, reduce_scalar: ScalarReducer | None = None,
+                 generator: torch.Generator | None = None) -> None:
+        """``generator`` (on ``device``) drives the mini-batch permutations; None uses torch's default."""
+        cfg.validate()
+        self.actor_critic = actor_critic
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.reduce_gradients = reduce_gradients
+        self.reduce_scalar: ScalarReducer = reduce_scalar if reduce_scalar is not None else (lambda x: x)
+        self.generator = generator
+        self.params: list[nn.Parameter] = [p for p in actor_critic.parameters() if p.requires_grad]
+        lr = torch.tensor(cfg.learning_rate, dtype=torch.float32, device=self.device)
+        self.optimizer = torch.optim.Adam(self.params, lr=lr, **self._adam_kwargs())
+
+    def _adam_kwargs(self) -> dict:
+        # A tensor lr keeps the schedule on the device: on CUDA the fused kernel reads it there; on the
+        # CPU the single-tensor path accepts it (foreach would refuse a tensor lr without capturable).
+        return {"fused": True} if self.device.type == "cuda" else {"foreach": False}
+
+    # -- learning rate -----------------------------------------------------------------------------
+
+    @property
+    def learning_rate(self) -> torch.Tensor:
+        """The current learning rate, a 0-d tensor on the device."""
+        return self.optimizer.param_groups[0]["lr"]
+
+    def _set_learning_rate(self, lr: torch.Tensor) -> None:
+        for group in self.optimizer.param_groups:
+            group["lr"].copy_(lr)
+
+    # -- returns -----------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def compute_returns(self, storage: RolloutStorage, last_critic_state: torch.Tensor) -> None:
+        """Evaluate V at the state after the rollout and run GAE in ``storage``."""
+        last_values = self.actor_critic.evaluate(last_critic_state)
+        storage.compute_returns(last_values, self.cfg.gamma, self.cfg.lam)
+
+    # -- update ------------------------------------------------------------------------------------
+
+    def estimator_loss(self, m_hat: torch.Tensor, critic_state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(loss_reg = MSE(m_hat, targets) in target space, mean squared error in kg^2 (detached))."""
+        ac = self.actor_critic
+        error = m_hat - ac.mass_targets(critic_state)
+        return error.square().mean(), (error.detach() * ac.mass_scale).square().mean()
+
+    def update(self, storage: RolloutStorage) -> dict[str, torch.Tensor]:
+        """``num_learning_epochs`` x ``num_mini_batches`` gradient steps on a full rollout whose returns are
+        computed. Returns means over mini-batches as 0-d tensors: surrogate, value, entropy, clip_fraction,
+        kl, loss, lr (after the update) and, with an estimator, estimator_mse (target space, = loss_reg),
+        estimator_mse_kg2 and estimator_rmse_kg (sqrt of the mean kg^2 error)."""
+        cfg, ac = self.cfg, self.actor_critic
+        keys = ["surrogate", "value", "entropy", "clip_fraction", "kl", "loss"]
+        if ac.has_estimator:
+            keys += ["estimator_mse", "estimator_mse_kg2"]
+        sums = {k: torch.zeros((), device=self.device) for k in keys}
+        num_updates = 0
+        for batch in storage.mini_batch_generator(cfg.num_mini_batches, cfg.num_learning_epochs, self.generator):
+            dist, m_hat = ac.policy_and_estimate(batch.obs)
+            new_log_prob = dist.log_prob(batch.actions).sum(-1)
+            entropy = dist.entropy().sum(-1)
+            values = ac.evaluate(batch.critic)
+
+            with torch.no_grad():
+                kl = self.reduce_scalar(gaussian_kl(batch.mu, batch.sigma, dist.mean, dist.stddev).mean())
+                if cfg.schedule == "adaptive":
+                    self._set_learning_rate(adapt_learning_rate(self.learning_rate, kl, cfg.desired_kl))
+
+            adv = batch.advantages
+            adv = (adv - adv.mean()) / (adv.std() + ADVANTAGE_EPS)
+            terms = ppo_losses(new_log_prob, batch.log_probs, adv, values, batch.values, batch.returns, entropy,
+                               cfg.clip_param, cfg.use_clipped_value_loss)
+            loss = terms["surrogate"] + cfg.value_loss_coef * terms["value"] - cfg.entropy_coef * terms["entropy"]
+            if m_hat is not None:
+                est_mse, est_mse_kg2 = self.estimator_loss(m_hat, batch.critic)
+                loss = loss + cfg.estimator_loss_coef * est_mse
+                terms["estimator_mse"] = est_mse
+                terms["estimator_mse_kg2"] = est_mse_kg2
+
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if self.reduce_gradients is not None:
+                self.reduce_gradients(self.params)
+            nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm)
+            self.optimizer.step()
+
+            terms["kl"] = kl
+            terms["loss"] = loss
+            for k in keys:
+                sums[k] += terms[k].detach()
+            num_updates += 1
+
+        out = {k: v / num_updates for k, v in sums.items()}
+        if ac.has_estimator:
+            out["estimator_rmse_kg"] = out["estimator_mse_kg2"].sqrt()
+        out["lr"] = self.learning_rate.detach().clone()
+        return out
+
+    # -- checkpoints -------------------------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        return {"optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Load optimizer state; the learning rate is re-wrapped as a device tensor whatever was saved."""
+        self.optimizer.load_state_dict(state["optimizer"])
+        for group in self.optimizer.param_groups:
+            group["lr"] = torch.as_tensor(group["lr"], dtype=torch.float32, device=self.device).clone()

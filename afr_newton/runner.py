@@ -1,0 +1,247 @@
+"""On-policy runner: rollouts on the env, PPO updates, logging, checkpoints and resume.
+
+The rollout loop has no host copies: episode statistics accumulate in device tensors and are read once
+per iteration for the log. A checkpoint holds the networks (with their normalisers), the optimizer and
+learning rate, the env's full state (physics, curriculum, randomization, episode counters), the
+runner's statistics and every RNG state, so ``--resume`` continues where training stopped (bit for
+bit on the CPU).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import torch
+
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .config import REWARD_TERMS, TrainCfg, to_dict, train_cfg_from_dict
+from .networks import ActorCritic
+from .ppo import PPO
+from .storage import RolloutStorage
+
+
+def mass_bounds(cfg: TrainCfg, nominal_masses) -> tuple[list[float], list[float]]:
+    """Range of eta's m = (trunk + payload, hip, thigh, calf) under the config's randomization."""
+    dr = cfg.env.randomization
+    low, high = [], []
+    for k, r in enumerate((dr.trunk_mass, dr.hip_mass, dr.thigh_mass, dr.calf_mass)):
+        lo, hi = (r.low, r.high) if r is not None else (nominal_masses[k], nominal_masses[k])
+        if k == 0:
+            lo, hi = lo + dr.payload.low, hi + dr.payload.high
+        low.append(float(lo))
+        high.append(float(hi))
+    return low, high
+
+
+def build_actor_critic(cfg: TrainCfg, env, device) -> ActorCritic:
+    low, high = mass_bounds(cfg, env.spec.nominal_masses)
+    return ActorCritic(
+        cfg.network, num_obs=env.num_obs, history=env.history_length, num_eta=env.num_eta,
+        num_height=env.num_height, num_actions=env.num_actions, mass_low=low, mass_high=high,
+        normalize_mass_targets=cfg.ppo.normalize_mass_targets,
+        empirical_normalization=cfg.ppo.empirical_normalization,
+    ).to(device)
+
+
+class EpisodeStats:
+    """Device-side accumulators of finished episodes over one iteration."""
+
+    def __init__(self, num_types: int, device):
+        self.num_types = num_types
+        self.device = device
+        nt = len(REWARD_TERMS)
+        # [episodes, successes, recovery time sum, upright at end, steps, reward sum, term sums..., per type ...]
+        self.buf = torch.zeros(6 + nt + 2 * num_types, device=device, dtype=torch.float64)
+
+    def clear(self):
+        self.buf.zero_()
+
+    def add_step(self, rewards, dones, info, upright_eps: float):
+        nt = len(REWARD_TERMS)
+        d = dones.to(torch.float64)
+        succ = info["successes"].to(torch.float64) * d
+        g = info["gravity"]
+        upright = ((g[:, 2] + 1.0).abs() < upright_eps).to(torch.float64) * d
+        b = self.buf
+        b[0] += d.sum()
+        b[1] += succ.sum()
+        b[2] += (info["recovery_time"].to(torch.float64) * succ).sum()
+        b[3] += upright.sum()
+        b[4] += float(dones.numel())
+        b[5] += rewards.to(torch.float64).sum()
+        b[6:6 + nt] += (info["episode_sums"].to(torch.float64) * d[:, None]).sum(0)
+        types = info["terrain_types"].long()
+        o = 6 + nt
+        b[o:o + self.num_types].index_add_(0, types, d)
+        b[o + self.num_types:o + 2 * self.num_types].index_add_(0, types, succ)
+
+    def summary(self, type_names) -> dict[str, float]:
+        nt = len(REWARD_TERMS)
+        v = self.buf.cpu().numpy()
+        eps = max(v[0], 1.0)
+        out = {
+            "episodes": float(v[0]),
+            "success_rate": float(v[1] / eps),
+            "recovery_time": float(v[2] / max(v[1], 1.0)),
+            "upright_fraction": float(v[3] / eps),
+            "mean_reward": float(v[5] / max(v[4], 1.0)),
+        }
+        for k, name in enumerate(REWARD_TERMS):
+            out[f"reward/{name}"] = float(v[6 + k] / eps)
+        o = 6 + nt
+        for k, name in enumerate(type_names):
+            out[f"success/{name}"] = float(v[o + self.num_types + k] / max(v[o + k], 1.0))
+        return out
+
+
+class OnPolicyRunner:
+    def __init__(self, env, cfg: TrainCfg, log_dir: str | Path | None = None, *, rank: int = 0,
+                 world_size: int = 1, reduce_gradients=None, reduce_scalar=None, reduce_sum=None):
+        cfg.validate()
+        self.env = env
+        self.cfg = cfg
+        self.device = env.torch_device
+        self.rank, self.world_size = rank, world_size
+        self.reduce_sum = reduce_sum
+        self.log_dir = Path(log_dir) if log_dir is not None else None
+        torch.manual_seed(cfg.env.seed)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(cfg.env.seed + 17)
+        self.ac = build_actor_critic(cfg, env, self.device)
+        self.alg = PPO(self.ac, cfg.ppo, self.device, reduce_gradients=reduce_gradients,
+                       reduce_scalar=reduce_scalar, generator=self.generator)
+        self.storage = RolloutStorage(env.num_envs, cfg.ppo.num_steps_per_env, env.num_obs * env.history_length,
+                                      env.num_critic_obs, env.num_actions, self.device)
+        self.stats = EpisodeStats(len(env.terrain.types), self.device)
+        self.iteration = 0
+        self.total_steps = 0
+        self.history_log: list[dict] = []
+
+    # ----------------------------------------------------------------------------------------------
+    def rollout(self) -> None:
+        env, ac, st = self.env, self.ac, self.storage
+        eps = self.cfg.env.reward_params.upright_epsilon
+        _, hist, critic = env.get_observations()
+        with torch.no_grad():
+            for _ in range(self.cfg.ppo.num_steps_per_env):
+                sample = ac.sample(hist)
+                values = ac.evaluate(critic)
+                obs_hist_in, critic_in = hist.clone(), critic.clone()
+                _, critic_next, rewards, dones, info = env.step(sample.actions)
+                hist = info["obs_history"]
+                bootstrap = info["time_outs"].to(torch.float32)
+                bootstrap_values = torch.where(info["time_outs"], ac.evaluate(info["terminal_critic_state"]), values)
+                st.add(obs=obs_hist_in, critic=critic_in, actions=sample.actions, rewards=rewards, dones=dones,
+                       values=values, log_probs=sample.log_prob, mu=sample.mean, sigma=sample.std,
+                       bootstrap=bootstrap, bootstrap_values=bootstrap_values)
+                ac.update_normalization(hist, critic_next, reduce_fn=self.reduce_sum)
+                self.stats.add_step(rewards, dones, info, eps)
+                critic = critic_next
+            self.alg.compute_returns(st, critic)
+
+    def learn(self, iterations: int, *, logger=None, checkpoint_every: int | None = None,
+              on_iteration=None) -> list[dict]:
+        """Run ``iterations`` more iterations. Returns the per-iteration log rows."""
+        every = checkpoint_every or self.cfg.save_interval
+        end = self.iteration + iterations
+        while self.iteration < end:
+            t0 = time.perf_counter()
+            self.stats.clear()
+            self.rollout()
+            t1 = time.perf_counter()
+            losses = self.alg.update(self.storage)
+            self.storage.clear()
+            self.iteration += 1
+            steps = self.env.num_envs * self.cfg.ppo.num_steps_per_env
+            self.total_steps += steps * self.world_size
+            row = self._summarize(losses, steps, t0, t1)
+            self.history_log.append(row)
+            if logger is not None:
+                logger.log(self.iteration, row)
+            if on_iteration is not None:
+                on_iteration(self.iteration, row)
+            if self.log_dir is not None and self.rank == 0 and (self.iteration % every == 0 or self.iteration == end):
+                self.save(self.log_dir / f"model_{self.iteration}.pt")
+        return self.history_log
+
+    def _summarize(self, losses, steps, t0, t1) -> dict[str, float]:
+        health = self.env.check_health(raise_on_overflow=True)
+        row = self.stats.summary(self.env.terrain.types)
+        t2 = time.perf_counter()
+        row.update({k: float(v) for k, v in losses.items()})
+        levels = self.env.info["levels"].float()
+        types = self.env.info["terrain_types"].long()
+        row["mean_level"] = float(levels.mean())
+        for k, name in enumerate(self.env.terrain.types):
+            sel = types == k
+            row[f"level/{name}"] = float(levels[sel].mean()) if bool(sel.any()) else 0.0
+        row["steps_per_s"] = steps / max(t2 - t0, 1e-9)
+        row["collection_s"] = t1 - t0
+        row["learning_s"] = t2 - t1
+        row["total_steps"] = float(self.total_steps)
+        row["nonfinite_worlds"] = float(health["nonfinite_worlds"])
+        row["action_std"] = float(self.storage.sigma.mean()) if self.storage.step else 0.0
+        return row
+
+    # ----------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        rng = {
+            "torch": torch.get_rng_state(),
+            "generator": self.generator.get_state(),
+        }
+        if self.device.type == "cuda":
+            rng["cuda"] = torch.cuda.get_rng_state(self.device)
+        return {
+            "config": to_dict(self.cfg),
+            "iteration": self.iteration,
+            "total_steps": self.total_steps,
+            "model": self.ac.state_dict(),
+            "ppo": self.alg.state_dict(),
+            "env": self.env.state_dict(),
+            "rng": rng,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        return save_checkpoint(path, self.state_dict())
+
+    def load(self, path: str | Path, *, load_env: bool = True) -> None:
+        data = load_checkpoint(path, map_location=self.device)
+        saved = train_cfg_from_dict(data["config"])
+        _check_compatible(saved, self.cfg, path)
+        try:
+            self.ac.load_state_dict(data["model"])
+        except RuntimeError as exc:
+            raise CheckpointError(f"{path}: network weights do not fit this config ({exc})") from exc
+        self.alg.load_state_dict(data["ppo"])
+        self.iteration = int(data["iteration"])
+        self.total_steps = int(data["total_steps"])
+        if load_env:
+            self.env.load_state_dict(data["env"])
+        rng = data["rng"]
+        torch.set_rng_state(rng["torch"].cpu())
+        self.generator.set_state(rng["generator"].cpu() if self.device.type == "cpu" else rng["generator"])
+        if "cuda" in rng and self.device.type == "cuda":
+            torch.cuda.set_rng_state(rng["cuda"].cpu(), self.device)
+
+
+def _check_compatible(saved: TrainCfg, current: TrainCfg, path) -> None:
+    problems = []
+    if saved.network != current.network:
+        problems.append(f"network {saved.network.variant} vs {current.network.variant} (or sizes differ)")
+    if saved.env.robot != current.env.robot:
+        problems.append(f"robot {saved.env.robot} vs {current.env.robot}")
+    if saved.env.history_length != current.env.history_length:
+        problems.append("history length")
+    if problems:
+        raise CheckpointError(f"{path} was trained with a different setup: {'; '.join(problems)}. "
+                              "Pass the same --variant/--robot, or start a new run.")
+
+
+def config_from_checkpoint(path) -> TrainCfg:
+    return train_cfg_from_dict(load_checkpoint(path)["config"])
+
+
+def replace_env_cfg(cfg: TrainCfg, **changes) -> TrainCfg:
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, **changes))

@@ -1,0 +1,203 @@
+"""The only place that calls Newton's builder: robot + terrain -> Model, solver, collision pipeline.
+
+N copies of the robot are replicated as separate worlds (world i holds robot i) on one shared static
+terrain (world -1): a ground plane at z = 0 plus the terrain grid's boxes as collision primitives.
+Newton's ``CollisionPipeline`` makes the contacts and ``SolverMuJoCo`` (MuJoCo Warp) integrates them,
+so mesh terrain works the same way as primitives.
+
+Index bookkeeping (all derived from the model, checked at build time):
+- world w's bodies are ``w * bodies_per_world + b``, its shapes ``first_robot_shape + w * shapes_per_world + s``;
+- its generalized coordinates start at ``w * coord_stride`` (7 base + joints), velocities at ``w * dof_stride``;
+- ``policy_to_coord[j]`` / ``policy_to_dof[j]`` map the policy's joint j (RobotSpec order) to the
+  offsets inside one world.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+import newton
+
+from .config import EnvCfg
+from .kernels.contacts import ROLE_TRUNK
+from .robots import RobotSpec
+from .terrain import TerrainGrid
+
+TERRAIN_FRICTION = 0.01  # below DomainRandomization.friction's range; see build_scene
+GROUP_OF = {"base": 0, "hip": 1, "thigh": 2, "calf": 3}
+
+
+@dataclass
+class Scene:
+    model: newton.Model
+    solver: newton.solvers.SolverMuJoCo
+    pipeline: newton.CollisionPipeline
+    contacts: newton.Contacts
+    observables: object
+    terrain: TerrainGrid
+    terrain_mesh: wp.Mesh | None
+    num_worlds: int
+    bodies_per_world: int
+    shapes_per_world: int
+    first_robot_shape: int
+    coord_stride: int
+    dof_stride: int
+    policy_to_coord: np.ndarray
+    policy_to_dof: np.ndarray
+    body_group: np.ndarray  # per local body: 0 trunk, 1 hip, 2 thigh, 3 calf, -1 other
+    shape_role: np.ndarray  # per model shape: 0..3 foot, 4 trunk, -1 other/terrain
+    rigid_contact_max: int
+
+
+def _find_joint(builder: newton.ModelBuilder, name: str) -> int:
+    for i, label in enumerate(builder.joint_label):
+        if label == name or label.endswith("/" + name):
+            return i
+    raise ValueError(f"joint {name!r} not found in the robot model; its joints are {builder.joint_label}")
+
+
+def _find_body(builder: newton.ModelBuilder, name: str) -> int:
+    for i, label in enumerate(builder.body_label):
+        if label == name or label.endswith("/" + name):
+            return i
+    raise ValueError(f"body {name!r} not found in the robot model; its bodies are {builder.body_label}")
+
+
+def build_robot(spec: RobotSpec) -> tuple[newton.ModelBuilder, dict]:
+    """One robot as a Newton builder, with our joint settings: effort control (no built-in drives; the
+    PD loop is ours), the registry's armature, no self collisions."""
+    robot = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
+    robot.add_urdf(
+        str(spec.urdf),
+        floating=True,
+        enable_self_collisions=False,
+        collapse_fixed_joints=False,
+        ignore_inertial_definitions=False,
+    )
+    info: dict = {}
+    coords, dofs = [], []
+    for j, name in enumerate(spec.joint_names):
+        ji = _find_joint(robot, name)
+        coords.append(robot.joint_q_start[ji])
+        d = robot.joint_qd_start[ji]
+        dofs.append(d)
+        robot.joint_armature[d] = spec.armature[j]
+        robot.joint_target_ke[d] = 0.0
+        robot.joint_target_kd[d] = 0.0
+        robot.joint_target_mode[d] = int(newton.JointTargetMode.NONE)
+        robot.joint_effort_limit[d] = spec.effort_limit[j]
+    info["policy_to_coord"] = np.asarray(coords, dtype=np.int32)
+    info["policy_to_dof"] = np.asarray(dofs, dtype=np.int32)
+    group = -np.ones(robot.body_count, dtype=np.int32)
+    for gname, bodies in spec.link_groups.items():
+        for b in bodies:
+            group[_find_body(robot, b)] = GROUP_OF[gname]
+    info["body_group"] = group
+    role = -np.ones(robot.shape_count, dtype=np.int32)
+    foot_ids = [_find_body(robot, f) for f in spec.foot_bodies]
+    base_id = _find_body(robot, spec.base_body)
+    for s in range(robot.shape_count):
+        b = robot.shape_body[s]
+        if b in foot_ids:
+            role[s] = foot_ids.index(b)
+        elif b == base_id:
+            role[s] = int(ROLE_TRUNK)
+    info["shape_role"] = role
+    return robot, info
+
+
+def build_scene(cfg: EnvCfg, spec: RobotSpec, terrain: TerrainGrid, device: str) -> Scene:
+    if cfg.randomization.friction.low <= TERRAIN_FRICTION:
+        raise ValueError(f"DomainRandomization.friction must stay above the terrain's {TERRAIN_FRICTION} "
+                         "(MuJoCo takes the larger friction of two geoms)")
+    robot, info = build_robot(spec)
+    n = cfg.num_envs
+    builder = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
+    builder.replicate(robot, n, spacing=(0.0, 0.0, 0.0))
+
+    # The static terrain, shared by every world. MuJoCo combines the friction of two geoms by their
+    # maximum: a terrain friction below every randomized robot friction lets the robot's decide alone
+    # (not 0: MuJoCo warns that friction under 1e-5 may cause NaN).
+    ground_cfg = newton.ModelBuilder.ShapeConfig(mu=TERRAIN_FRICTION)
+    builder.add_ground_plane(cfg=ground_cfg)
+    boxes = terrain.boxes
+    for k in range(len(boxes.centers)):
+        c = boxes.centers[k]
+        q = boxes.quats[k]
+        h = boxes.half_extents[k]
+        builder.add_shape_box(
+            body=-1,
+            xform=wp.transform(wp.vec3(*map(float, c)), wp.quat(*map(float, q))),
+            hx=float(h[0]), hy=float(h[1]), hz=float(h[2]),
+            cfg=ground_cfg,
+        )
+    model = builder.finalize(device=device)
+
+    bodies_per_world = robot.body_count
+    shapes_per_world = robot.shape_count
+    coord_stride = robot.joint_coord_count
+    dof_stride = robot.joint_dof_count
+    # replicate() lays worlds out contiguously: check it, every index in the kernels relies on it.
+    body_world = model.body_world.numpy()
+    shape_world = model.shape_world.numpy()
+    if not (np.all(body_world[: n * bodies_per_world].reshape(n, -1) == np.arange(n)[:, None])
+            and np.all(shape_world[: n * shapes_per_world].reshape(n, -1) == np.arange(n)[:, None])
+            and np.all(shape_world[n * shapes_per_world:] == -1)
+            and model.joint_coord_count == n * coord_stride and model.joint_dof_count == n * dof_stride):
+        raise RuntimeError("unexpected Newton world layout; afr_newton's index bookkeeping needs updating")
+
+    shape_role = -np.ones(model.shape_count, dtype=np.int32)
+    shape_role[: n * shapes_per_world] = np.tile(info["shape_role"], n)
+
+    rigid_contact_max = cfg.contacts.per_world * n
+    pipeline = newton.CollisionPipeline(
+        model,
+        rigid_contact_max=rigid_contact_max,
+        broad_phase="sap",
+        soft_contact_max=0,
+    )
+    contacts = pipeline.contacts()
+    s = cfg.solver
+    with contextlib.redirect_stdout(io.StringIO()):
+        solver = newton.solvers.SolverMuJoCo(
+            model,
+            use_mujoco_contacts=False,
+            solver=s.solver,
+            integrator=s.integrator,
+            cone=s.cone,
+            iterations=s.iterations,
+            ls_iterations=s.ls_iterations,
+            nconmax=cfg.contacts.per_world,
+            njmax=4 * cfg.contacts.per_world + 4 * dof_stride,
+        )
+    # RL runs few solver iterations on purpose: do not print a warning whenever they are used up (the
+    # env counts those steps instead).
+    import mujoco_warp
+
+    solver.mjw_model.opt.warn_overflow = int(solver.mjw_model.opt.warn_overflow) & ~int(
+        mujoco_warp.OverflowType.ITERATIONS | mujoco_warp.OverflowType.LS_ITERATIONS)
+    kinds = {solver.ObservableKind.CONTACT_F, solver.ObservableKind.OVERFLOW}
+    observables = solver.observables(kinds, contacts=contacts)
+
+    terrain_mesh = None
+    if len(boxes.centers) > 0:
+        tm = terrain.mesh()
+        terrain_mesh = wp.Mesh(
+            points=wp.array(np.asarray(tm.vertices, dtype=np.float32), dtype=wp.vec3, device=device),
+            indices=wp.array(np.asarray(tm.faces, dtype=np.int32).ravel(), dtype=wp.int32, device=device),
+        )
+    return Scene(
+        model=model, solver=solver, pipeline=pipeline, contacts=contacts, observables=observables,
+        terrain=terrain, terrain_mesh=terrain_mesh, num_worlds=n,
+        bodies_per_world=bodies_per_world, shapes_per_world=shapes_per_world, first_robot_shape=0,
+        coord_stride=coord_stride, dof_stride=dof_stride,
+        policy_to_coord=info["policy_to_coord"], policy_to_dof=info["policy_to_dof"],
+        body_group=info["body_group"], shape_role=shape_role, rigid_contact_max=rigid_contact_max,
+    )

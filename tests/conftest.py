@@ -1,0 +1,48 @@
+"""Shared, small CPU environments (building one costs seconds; kernels compile once per machine)."""
+
+import dataclasses
+
+import pytest
+import warp as wp
+
+wp.config.quiet = True
+
+from afr_newton.config import EnvCfg, Range, TerrainCfg, randomization_preset  # noqa: E402
+
+
+def flat_cfg(num_envs: int, **kw) -> EnvCfg:
+    cfg = EnvCfg(num_envs=num_envs, device="cpu", use_cuda_graph=False)
+    cfg.terrain = TerrainCfg(types=("flat",), num_levels=1)
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return cfg
+
+
+@pytest.fixture(scope="session")
+def stand_env():
+    """5 nominal Go1 worlds spawned level in the stand pose on flat ground, no drop."""
+    from afr_newton.env import FallRecoveryEnv
+
+    cfg = flat_cfg(5, spawn_upright=True)
+    cfg.randomization = randomization_preset("none")
+    cfg.reset = dataclasses.replace(cfg.reset, max_drop=0.0)
+    return FallRecoveryEnv(cfg)
+
+
+@pytest.fixture(scope="session")
+def dr_env():
+    """64 worlds with Table II randomization, supine starts (default)."""
+    from afr_newton.env import FallRecoveryEnv
+
+    return FallRecoveryEnv(flat_cfg(64))
+
+
+@pytest.fixture(scope="session")
+def trunk_mass_env():
+    """8 upright worlds whose only randomized parameter is the trunk mass."""
+    from afr_newton.env import FallRecoveryEnv
+
+    cfg = flat_cfg(8, spawn_upright=True)
+    cfg.randomization = dataclasses.replace(randomization_preset("none"), trunk_mass=Range(4.0, 28.0))
+    cfg.reset = dataclasses.replace(cfg.reset, max_drop=0.0)
+    return FallRecoveryEnv(cfg)

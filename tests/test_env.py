@@ -1,0 +1,261 @@
+"""The fall-recovery env on the CPU: frames and layout, success detection, randomization, robustness."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+from conftest import flat_cfg
+
+from afr_newton.config import EnvCfg, Range, TerrainCfg
+from afr_newton.env import ContactOverflowError, FallRecoveryEnv
+from afr_newton.kernels.observations import CRITIC_DIM, OBS_DIM
+
+ETA = slice(OBS_DIM, OBS_DIM + 36)
+
+
+def eta_parts(critic):
+    e = critic[:, ETA]
+    return {"m": e[:, 0:4], "kpd": e[:, 4:16], "com": e[:, 16:19], "mu": e[:, 19], "contact": e[:, 20:24],
+            "force": e[:, 24:36]}
+
+
+# ------------------------------------------------------------------------------------------------
+# frames and layout
+# ------------------------------------------------------------------------------------------------
+
+
+def test_upright_at_rest_frames_and_shapes(stand_env):
+    env = stand_env
+    obs, critic = env.reset()
+    assert obs.shape == (5, OBS_DIM) and critic.shape == (5, CRITIC_DIM) == (5, 265)
+    _, hist, _ = env.get_observations()
+    assert hist.shape == (5, 5 * OBS_DIM)
+    np.testing.assert_allclose(obs[:, 3:6].numpy(), np.tile([0.0, 0.0, -1.0], (5, 1)), atol=1e-3)
+    np.testing.assert_allclose(obs[:, 0:3].numpy(), 0.0, atol=1e-5)
+    # history is filled with the first observation at a reset
+    np.testing.assert_allclose(hist.view(5, 5, OBS_DIM).numpy(), np.repeat(obs.numpy()[:, None], 5, axis=1))
+    _, _, r, d, info = env.step(env.actions_for_pose(env.spec.q_stand))
+    assert r.shape == (5,) and d.shape == (5,) and d.dtype == torch.bool
+    assert info["reward_terms"].shape == (5, 13) and info["torques"].shape == (5, 12)
+    np.testing.assert_allclose(info["reward_terms"].sum(1).numpy(), r.numpy(), rtol=1e-5, atol=1e-6)
+    # standing (once the rear feet, a little shorter in the stand pose, have touched down): all four
+    # feet in contact, with upward forces of about the robot's weight in total
+    for _ in range(5):
+        env.step(env.actions_for_pose(env.spec.q_stand))
+    e = eta_parts(env.critic_t)
+    assert torch.all(e["contact"] == 1.0)
+    fz = e["force"].view(5, 4, 3)[:, :, 2].sum(1)
+    weight = env.spec.total_mass * 9.81
+    assert torch.all((fz > 0.5 * weight) & (fz < 2.0 * weight))
+
+
+def test_supine_reset_is_upside_down_and_near_the_ground(dr_env):
+    obs, critic = dr_env.reset()
+    gz = obs[:, 5].numpy()
+    assert np.all(gz > math.cos(math.radians(dr_env.cfg.reset.max_tilt_deg)) - 1e-3)
+    # the robot starts resting on or just above the terrain: lowest point 0..5 cm up, so no fall
+    clearance = dr_env.lowest_clearance()
+    assert np.all(clearance > -1e-4) and np.all(clearance < dr_env.cfg.reset.max_drop + 1e-4)
+    assert clearance.max() - clearance.min() > 0.02  # the drop is random, not a constant
+    zero = torch.zeros(64, 12)
+    for _ in range(10):
+        dr_env.step(zero)
+    assert np.all(dr_env.lowest_clearance() < 0.02)  # settled on the ground, not floating
+
+
+# ------------------------------------------------------------------------------------------------
+# success detection
+# ------------------------------------------------------------------------------------------------
+
+
+def test_success_detection(stand_env):
+    env = stand_env
+    spec = env.spec
+    dt = env.policy_dt
+    env.reset()
+    stand = env.actions_for_pose(spec.q_stand)
+    for _ in range(40):  # settle into the PD's static stand
+        env.step(stand)
+    jq = env.joint_q()
+    settled_pos, settled_quat = jq[0, 0:3].copy(), jq[0, 3:7].copy()
+    settled_q = jq[0, env.scene.policy_to_coord].copy()
+    frog = np.array(spec.q_stand, dtype=np.float32)
+    frog[0::3] = np.array([-0.6, 0.6, -0.6, 0.6])  # hips splayed out (right legs negative)
+    frog[1::3] = 1.45
+    frog[2::3] = -2.7
+    supine = [1.0, 0.0, 0.0, 0.0]  # pi about x
+    side = [math.sin(math.pi / 4), 0.0, 0.0, math.cos(math.pi / 4)]
+    env.set_pose(
+        [0, 1, 2, 3, 4],
+        base_pos=[settled_pos, [0, 0, 0.15], [0, 0, 0.2], [0, 0, 0.2], settled_pos],
+        base_quat=[settled_quat, supine, side, [0, 0, 0, 1], settled_quat],
+        joint_pos=[settled_q, spec.q_init, spec.q_init, frog, settled_q],
+    )
+    a_stand = env.actions_for_pose(spec.q_stand)[0]
+    a_fold = env.actions_for_pose(spec.q_init)[0]
+    a_frog = env.actions_for_pose(frog)[0]
+    crouch = np.array(spec.q_stand, dtype=np.float32)
+    crouch[1::3] += 0.2
+    crouch[2::3] -= 0.35
+    a_crouch = env.actions_for_pose(crouch)[0]  # a dip that breaks the stable stretch, then stands again
+    first_success = [None] * 5
+    rt = [None] * 5
+    gz_end = None
+    for t in range(1, 261):
+        a = torch.stack([a_stand, a_fold, a_fold, a_frog, a_crouch if 60 <= t < 70 else a_stand])
+        _, _, _, done, info = env.step(a)
+        for w in range(5):
+            if first_success[w] is None and bool(info["successes"][w]):
+                first_success[w] = t
+                rt[w] = float(info["recovery_time"][w])
+        if t == 50:
+            gz_end = info["gravity"][3, 2].item()
+            frog_height = info["base_height"][3].item()
+    assert first_success[0] == 100 and rt[0] == 0.0
+    assert first_success[1] is None and first_success[2] is None and first_success[3] is None
+    # the frog squat is upright but too low: it fails the height test, not the tilt test
+    assert gz_end < -0.9 and frog_height < env.cfg.success.min_height_fraction * spec.nominal_height
+    # interrupted at step 60: succeeds exactly 100 steps after the stretch that starts once it stands again
+    start = round(rt[4] / dt)
+    assert start >= 60 and first_success[4] == start + 100
+
+
+# ------------------------------------------------------------------------------------------------
+# domain randomization
+# ------------------------------------------------------------------------------------------------
+
+
+def test_randomization_spans_table2_and_is_in_the_model(dr_env):
+    env = dr_env
+    dr = env.cfg.randomization
+    parts = []
+    for _ in range(4):
+        _, critic = env.reset()
+        parts.append(eta_parts(critic.clone()))
+    cat = {k: torch.cat([p[k] for p in parts]).numpy() for k in parts[0]}
+
+    def spans(x, r, name):
+        span = r.high - r.low
+        assert x.min() >= r.low - 1e-5 and x.max() <= r.high + 1e-5, name
+        assert x.min() < r.low + 0.08 * span and x.max() > r.high - 0.08 * span, name
+
+    m = cat["m"]
+    spans(m[:, 1], dr.hip_mass, "hip")
+    spans(m[:, 2], dr.thigh_mass, "thigh")
+    spans(m[:, 3], dr.calf_mass, "calf")
+    spans(m[:, 0], Range(dr.trunk_mass.low + dr.payload.low, dr.trunk_mass.high + dr.payload.high), "trunk+payload")
+    kpd = cat["kpd"].reshape(-1, 4, 3)
+    spans(kpd[:, :, 0].ravel(), dr.kp_factor, "kp")
+    spans(kpd[:, :, 1].ravel(), dr.kd_factor, "kd")
+    spans(kpd[:, :, 2].ravel(), dr.motor_strength, "strength")
+    spans(cat["com"].ravel(), dr.com_shift, "com [m]")
+    spans(cat["mu"], dr.friction, "friction")
+
+    # the last draw is what the Newton model simulates
+    last = parts[-1]
+    model = env.scene.model
+    bpw, spw = env.scene.bodies_per_world, env.scene.shapes_per_world
+    body_mass = model.body_mass.numpy().reshape(64, bpw)
+    group = env.scene.body_group
+    for g in range(4):
+        np.testing.assert_allclose(body_mass[:, group == g], np.repeat(last["m"][:, g:g + 1].numpy(), (group == g).sum(), 1),
+                                   rtol=1e-6)
+    mu = model.shape_material_mu.numpy()[: 64 * spw].reshape(64, spw)
+    np.testing.assert_allclose(mu, np.repeat(last["mu"].numpy()[:, None], spw, 1), rtol=1e-6)
+    com = model.body_com.numpy().reshape(64, bpw, 3)[:, group == 0][:, 0]
+    np.testing.assert_allclose(com - env.nominal_body_com.numpy()[group == 0][0], last["com"].numpy(), atol=1e-6)
+
+
+def test_heavier_trunk_changes_the_dynamics(trunk_mass_env):
+    env = trunk_mass_env
+    env.reset()
+    stand = env.actions_for_pose(env.spec.q_stand)
+    for _ in range(30):
+        env.step(stand)
+    mass = env.info["masses"][:, 0].numpy()
+    height = env.info["base_height"].numpy()
+    assert mass.max() - mass.min() > 8.0
+    assert np.corrcoef(mass, height)[0, 1] < -0.8
+    assert height[np.argmin(mass)] - height[np.argmax(mass)] > 0.01
+
+
+# ------------------------------------------------------------------------------------------------
+# robustness and bad input
+# ------------------------------------------------------------------------------------------------
+
+
+def test_nonfinite_world_is_reset_and_counted(dr_env):
+    env = dr_env
+    env.reset()
+    before = int(env.info["counters"][2])
+    qd = env.state_0.joint_qd.numpy()
+    qd[3 * env.scene.dof_stride + 8] = np.nan
+    env.state_0.joint_qd.assign(qd)
+    obs, critic, r, done, info = env.step(torch.zeros(64, 12))
+    assert int(info["counters"][2]) == before + 1
+    assert bool(done[3]) and not bool(info["successes"][3])
+    assert torch.isfinite(obs).all() and torch.isfinite(critic).all() and torch.isfinite(r).all()
+    assert np.isfinite(env.state_0.joint_qd.numpy()).all()
+    assert int(info["episode_step"][3]) == 0
+    nan_actions = torch.zeros(64, 12)
+    nan_actions[5, 2] = float("nan")
+    obs, critic, r, done, info = env.step(nan_actions)
+    assert env.check_health(raise_on_overflow=False)["nonfinite_actions"] >= 1
+    assert torch.isfinite(obs).all()
+
+
+def test_undersized_contact_buffer_is_reported():
+    cfg = flat_cfg(2)
+    cfg.contacts = dataclasses.replace(cfg.contacts, per_world=1)
+    env = FallRecoveryEnv(cfg)
+    for _ in range(3):
+        env.step(torch.zeros(2, 12))
+    with pytest.raises(ContactOverflowError, match="per_world"):
+        env.check_health()
+    assert env.check_health(raise_on_overflow=False)["contact_overflow_substeps"] > 0
+
+
+def test_bad_input_raises(dr_env):
+    with pytest.raises(ValueError, match="unknown robot|known"):
+        FallRecoveryEnv(dataclasses.replace(flat_cfg(2), robot="rover"))
+    with pytest.raises(ValueError, match="num_envs"):
+        FallRecoveryEnv(flat_cfg(0))
+    with pytest.raises(ValueError, match="low"):
+        cfg = flat_cfg(2)
+        cfg.randomization = dataclasses.replace(cfg.randomization, payload=Range(2.0, -2.0))
+        FallRecoveryEnv(cfg)
+    with pytest.raises(ValueError, match="terrain|unknown"):
+        cfg = flat_cfg(2)
+        cfg.terrain = TerrainCfg(types=("lava",))
+        FallRecoveryEnv(cfg)
+    with pytest.raises(ValueError, match="shape"):
+        dr_env.step(torch.zeros(3, 12))
+    with pytest.raises(TypeError, match="float32"):
+        dr_env.step(torch.zeros(64, 12, dtype=torch.float64))
+    with pytest.raises(ValueError, match="actions are on meta"):
+        dr_env.step(torch.zeros(64, 12, device="meta"))
+    with pytest.raises(TypeError):
+        dr_env.step(np.zeros((64, 12), np.float32))
+
+
+def _trajectory(seed):
+    cfg = flat_cfg(3, seed=seed)
+    env = FallRecoveryEnv(cfg)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(15):
+        env.step(torch.randn(3, 12, generator=g))
+    return env.joint_q().copy()
+
+
+def test_same_seed_same_trajectory_different_seed_different():
+    a, b, c = _trajectory(1), _trajectory(1), _trajectory(2)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 1e-2
+
+
+def test_env_cfg_defaults_match_the_paper():
+    cfg = EnvCfg()
+    assert cfg.episode_length == 350 and cfg.success.hold_steps == 100
+    assert math.isclose(cfg.policy_dt, 0.02) and cfg.history_length == 5

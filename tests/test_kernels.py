@@ -1,0 +1,313 @@
+"""Each Warp kernel against a plain NumPy reference on random inputs (CPU)."""
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+
+from afr_newton.config import REWARD_TERMS, RewardWeights
+from afr_newton.kernels import actuation, height_map, observations, rewards, terminations
+
+DEV = "cpu"
+RNG = np.random.default_rng(1234)
+
+
+def wpa(x, dtype=float):
+    return wp.array(np.asarray(x, dtype=np.float32), dtype=dtype, device=DEV)
+
+
+def random_quats(n):
+    q = RNG.normal(size=(n, 4))
+    return (q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32)
+
+
+def quat_rotate_inv_np(q, v):
+    """Rotate v by the inverse of unit quaternion q (xyzw), row-wise."""
+    xyz, w = q[:, :3], q[:, 3:4]
+    t = 2.0 * np.cross(xyz, v)
+    return v - w * t + np.cross(xyz, t)
+
+
+# ------------------------------------------------------------------------------------------------
+# rewards (Table I)
+# ------------------------------------------------------------------------------------------------
+
+
+def reward_reference(d, weights, p):
+    g = d["g"]
+    gz1 = g[:, 2] + 1.0
+    terms = np.stack(
+        [
+            g[:, 0] ** 2 + g[:, 1] ** 2,
+            np.exp(-(gz1**2) / (2 * p["eps"] ** 2)),
+            np.exp(-(((p["h_target"] - d["h"]) / p["sigma"]) ** 2)),
+            d["feet"].sum(1),
+            np.where(np.abs(gz1) < p["eps"], np.exp(-((d["q"] - d["q_stand"]) ** 2).sum(1)), 0.0),
+            (d["a"] ** 2).sum(1),
+            (d["tau"] ** 2).sum(1),
+            (((d["qd"] - d["qd_prev"]) / p["dt"]) ** 2).sum(1),
+            (d["qd"] ** 2).sum(1),
+            d["trunk"],
+            ((d["q"] < d["lo"]) | (d["q"] > d["hi"])).sum(1),
+            np.clip(np.abs(d["qd"]) - p["frac"] * d["qd_max"], 0.0, p["clip"]).sum(1),
+            ((d["a"] - d["a1"]) ** 2).sum(1) + ((d["a"] - 2 * d["a1"] + d["a2"]) ** 2).sum(1),
+        ],
+        axis=1,
+    )
+    return terms * weights[None, :] * p["scale"]
+
+
+def test_reward_terms_match_numpy():
+    n = 257
+    g = RNG.normal(size=(n, 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    g[: n // 3] = np.array([0.0, 0.0, -1.0]) + 0.03 * RNG.normal(size=(n // 3, 3))  # some upright
+    d = {
+        "g": g.astype(np.float32),
+        "h": RNG.uniform(0.0, 0.5, n).astype(np.float32),
+        "feet": (RNG.random((n, 4)) > 0.5).astype(np.float32),
+        "trunk": (RNG.random(n) > 0.5).astype(np.float32),
+        "q": RNG.uniform(-3, 3, (n, 12)).astype(np.float32),
+        "qd": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
+        "qd_prev": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
+        "tau": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
+        "a": RNG.normal(size=(n, 12)).astype(np.float32),
+        "a1": RNG.normal(size=(n, 12)).astype(np.float32),
+        "a2": RNG.normal(size=(n, 12)).astype(np.float32),
+        "q_stand": RNG.uniform(-1, 1, 12).astype(np.float32),
+        "lo": RNG.uniform(-2, -1, 12).astype(np.float32),
+        "hi": RNG.uniform(1, 2, 12).astype(np.float32),
+        "qd_max": RNG.uniform(15, 30, 12).astype(np.float32),
+    }
+    d["q"][:, :3] = d["q_stand"][:3] + 0.1 * RNG.normal(size=(n, 3))  # posture term away from 0
+    p = dict(eps=0.1, h_target=0.32, sigma=1.0, frac=0.8, clip=1.0, dt=0.02, scale=0.02)
+    weights = np.array([getattr(RewardWeights(), k) for k in REWARD_TERMS], dtype=np.float32)
+    terms = wp.zeros((n, 13), dtype=float, device=DEV)
+    reward = wp.zeros(n, dtype=float, device=DEV)
+    sums = wp.zeros((n, 13), dtype=float, device=DEV)
+    valid = np.ones(n, dtype=np.int32)
+    valid[5] = 0
+    wp.launch(
+        rewards.reward_kernel,
+        dim=n,
+        inputs=[
+            wpa(d["g"], wp.vec3), wpa(d["h"]), wpa(d["feet"]), wpa(d["trunk"]), wpa(d["q"]), wpa(d["qd"]),
+            wpa(d["qd_prev"]), wpa(d["tau"]), wpa(d["a"]), wpa(d["a1"]), wpa(d["a2"]), wpa(d["q_stand"]),
+            wpa(d["lo"]), wpa(d["hi"]), wpa(d["qd_max"]), wpa(weights), p["eps"], p["h_target"], p["sigma"],
+            p["frac"], p["clip"], p["dt"], p["scale"], wp.array(valid, dtype=int, device=DEV),
+            terms, reward, sums,
+        ],
+        device=DEV,
+    )
+    ref = reward_reference(d, weights, p)
+    ref[5] = 0.0
+    got = terms.numpy()
+    np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6)
+    np.testing.assert_allclose(reward.numpy(), ref.sum(1), rtol=2e-4, atol=1e-5)
+    np.testing.assert_allclose(sums.numpy(), ref, rtol=2e-4, atol=1e-6)
+    # the gated posture term is really gated and really paid
+    assert (got[:, 4] > 0).sum() >= n // 4 and (got[:, 4] == 0).sum() >= n // 3
+
+
+def test_reward_weights_and_terms_have_the_same_names():
+    assert len(REWARD_TERMS) == rewards.NUM_TERMS == 13
+    assert REWARD_TERMS[4] == "target_posture" and REWARD_TERMS[-1] == "action_smoothing"
+
+
+# ------------------------------------------------------------------------------------------------
+# observations
+# ------------------------------------------------------------------------------------------------
+
+
+def test_observation_kernel_matches_numpy():
+    n = 64
+    quat = random_quats(n)
+    ang = RNG.normal(size=(n, 3)).astype(np.float32)
+    q = RNG.normal(size=(n, 12)).astype(np.float32)
+    qd = RNG.normal(size=(n, 12)).astype(np.float32)
+    a = RNG.normal(size=(n, 12)).astype(np.float32)
+    q0 = RNG.normal(size=12).astype(np.float32)
+    obs = wp.zeros((n, 42), dtype=float, device=DEV)
+    grav = wp.zeros(n, dtype=wp.vec3, device=DEV)
+    mask = wp.zeros(n, dtype=int, device=DEV)
+    wp.launch(
+        observations.observation_kernel,
+        dim=n,
+        inputs=[wpa(quat, wp.quat), wpa(ang, wp.vec3), wpa(q), wpa(qd), wpa(a), wpa(q0), 0.25, 1.0, 1.0, 0.05, 1.0,
+                mask, 0, obs, grav],
+        device=DEV,
+    )
+    omega = quat_rotate_inv_np(quat, ang)
+    g = quat_rotate_inv_np(quat, np.tile([0.0, 0.0, -1.0], (n, 1)))
+    ref = np.concatenate([0.25 * omega, g, q - q0, 0.05 * qd, a], axis=1)
+    np.testing.assert_allclose(obs.numpy(), ref, atol=1e-5)
+    np.testing.assert_allclose(grav.numpy(), g, atol=1e-5)
+
+
+def test_history_kernel_rolls_and_fills_on_reset():
+    n, H = 6, 5
+    hist = wp.array(RNG.normal(size=(n, H, 42)).astype(np.float32), dtype=float, device=DEV)
+    before = hist.numpy().copy()
+    obs = RNG.normal(size=(n, 42)).astype(np.float32)
+    reset = np.array([0, 1, 0, 0, 1, 0], dtype=np.int32)
+    wp.launch(observations.history_kernel, dim=(n, 42),
+              inputs=[wpa(obs), wp.array(reset, dtype=int, device=DEV), hist], device=DEV)
+    after = hist.numpy()
+    for w in range(n):
+        if reset[w]:
+            np.testing.assert_allclose(after[w], np.tile(obs[w], (H, 1)))
+        else:
+            np.testing.assert_allclose(after[w, :-1], before[w, 1:])
+            np.testing.assert_allclose(after[w, -1], obs[w])
+
+
+# ------------------------------------------------------------------------------------------------
+# actuation
+# ------------------------------------------------------------------------------------------------
+
+
+def test_pd_control_matches_numpy_and_clips():
+    n, nj, cs, ds = 9, 12, 19, 18
+    joint_q = RNG.normal(size=n * cs).astype(np.float32)
+    joint_qd = RNG.normal(size=n * ds).astype(np.float32) * 10
+    p2c = (np.arange(12) + 7).astype(np.int32)[::-1].copy()  # a permuted mapping
+    p2d = (np.arange(12) + 6).astype(np.int32)[::-1].copy()
+    act = RNG.normal(size=(n, nj)).astype(np.float32) * 3
+    q0 = RNG.normal(size=nj).astype(np.float32)
+    kp = np.full(nj, 30.0, np.float32)
+    kd = np.full(nj, 0.8, np.float32)
+    gains = RNG.uniform(0.9, 1.1, (n, 12)).astype(np.float32)
+    eff = np.tile(np.array([23.7, 23.7, 35.55], np.float32), 4)
+    jf = wp.zeros(n * ds, dtype=float, device=DEV)
+    tq = wp.zeros((n, nj), dtype=float, device=DEV)
+    wp.launch(
+        actuation.pd_control_kernel,
+        dim=(n, nj),
+        inputs=[wpa(joint_q), wpa(joint_qd), wp.array(p2c, dtype=int, device=DEV), wp.array(p2d, dtype=int, device=DEV),
+                cs, ds, wpa(act), wpa(q0), 0.5, wpa(kp), wpa(kd), wpa(gains), wpa(eff), jf, tq],
+        device=DEV,
+    )
+    qv = joint_q.reshape(n, cs)[:, p2c]
+    qdv = joint_qd.reshape(n, ds)[:, p2d]
+    leg = np.arange(nj) // 3
+    tau = gains[:, 3 * leg + 2] * (kp * gains[:, 3 * leg] * (q0 + 0.5 * act - qv) - kd * gains[:, 3 * leg + 1] * qdv)
+    tau = np.clip(tau, -eff, eff)
+    np.testing.assert_allclose(tq.numpy(), tau, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(jf.numpy().reshape(n, ds)[:, p2d], tau, rtol=1e-5, atol=1e-4)
+    assert np.all(jf.numpy().reshape(n, ds)[:, :6] == 0.0)
+    assert np.any(np.abs(tau) == eff)  # clipping was exercised
+
+
+def test_process_actions_zeroes_and_counts_nonfinite():
+    n = 4
+    a_in = RNG.normal(size=(n, 12)).astype(np.float32)
+    a_in[1, 3] = np.nan
+    a_in[2, 0] = np.inf
+    a = wpa(RNG.normal(size=(n, 12)))
+    a1 = wpa(RNG.normal(size=(n, 12)))
+    a0_before, a1_before = a.numpy().copy(), a1.numpy().copy()
+    a2 = wpa(np.zeros((n, 12)))
+    cnt = wp.zeros(n, dtype=int, device=DEV)
+    wp.launch(actuation.process_actions_kernel, dim=(n, 12), inputs=[wpa(a_in), a, a1, a2, cnt], device=DEV)
+    expect = np.nan_to_num(a_in, nan=0.0, posinf=0.0, neginf=0.0)
+    np.testing.assert_allclose(a.numpy(), expect)
+    np.testing.assert_allclose(a1.numpy(), a0_before)
+    np.testing.assert_allclose(a2.numpy(), a1_before)
+    assert cnt.numpy().tolist() == [0, 1, 1, 0]
+
+
+# ------------------------------------------------------------------------------------------------
+# terminations
+# ------------------------------------------------------------------------------------------------
+
+
+def run_termination(stable_seq, hold=5, length=20):
+    """Drive one world through a sequence of stable/unstable steps; return per-step (success, timeout, rt)."""
+    out = []
+    bufs = [wp.zeros(1, dtype=int, device=DEV) for _ in range(6)]
+    rt = wp.zeros(1, dtype=float, device=DEV)
+    for s in stable_seq:
+        g = [0.0, 0.0, -1.0] if s else [0.0, 0.0, 1.0]
+        wp.launch(
+            terminations.termination_kernel,
+            dim=1,
+            inputs=[wpa([g], wp.vec3), wpa([0.33]), wpa([0.0]), wpa([[0.0, 0.0, 0.0]], wp.vec3),
+                    wpa([[0.0, 0.0, 0.0]], wp.vec3), wp.zeros(1, dtype=int, device=DEV), -0.95, 0.26, 0.3, 0.5,
+                    hold, length, 0.02, *bufs, rt],
+            device=DEV,
+        )
+        out.append((int(bufs[3].numpy()[0]), int(bufs[4].numpy()[0]), float(rt.numpy()[0])))
+    return out
+
+
+def test_termination_success_after_hold_and_recovery_time():
+    out = run_termination([1] * 5)
+    assert [o[0] for o in out] == [0, 0, 0, 0, 1]
+    assert out[-1][2] == 0.0
+    # interrupted: stable steps 0-2, unstable at 3, stable again from step 4 -> success at step 8
+    out = run_termination([1, 1, 1, 0, 1, 1, 1, 1, 1])
+    assert [o[0] for o in out].index(1) == 8
+    assert math.isclose(out[8][2], 4 * 0.02, rel_tol=1e-6)
+    # never stable -> time-out at the episode length, not before
+    out = run_termination([0] * 20)
+    assert [o[1] for o in out] == [0] * 19 + [1]
+    assert all(o[0] == 0 for o in out)
+
+
+# ------------------------------------------------------------------------------------------------
+# height map
+# ------------------------------------------------------------------------------------------------
+
+
+def slope_mesh(angle_rad, size=20.0, z0=2.0):
+    """A plane z = z0 + tan(a) * x over [-size, size]^2, two CCW triangles (above the ground plane where
+    the tests sample it: the ground plane z = 0 hides anything below it)."""
+    t = math.tan(angle_rad)
+    pts = np.array([[-size, -size, z0 - size * t], [size, -size, z0 + size * t], [size, size, z0 + size * t],
+                    [-size, size, z0 - size * t]])
+    faces = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int32)
+    return wp.Mesh(points=wp.array(pts.astype(np.float32), dtype=wp.vec3, device=DEV),
+                   indices=wp.array(faces.ravel(), dtype=wp.int32, device=DEV))
+
+
+def test_height_map_on_a_slope_with_yaw():
+    a = math.radians(20.0)
+    mesh = slope_mesh(a)
+    n = 5
+    base = np.stack([RNG.uniform(-3, 3, n), RNG.uniform(-3, 3, n), RNG.uniform(3.5, 4.5, n)], 1).astype(np.float32)
+    yaw = RNG.uniform(-math.pi, math.pi, n).astype(np.float32)
+    pts = height_map.height_map_points()
+    heights = wp.zeros((n, 187), dtype=float, device=DEV)
+    wp.launch(height_map.height_map_kernel, dim=(n, 187),
+              inputs=[mesh.id, 1, wpa(base, wp.vec3), wpa(yaw), wpa(pts, wp.vec2), 1.0, 5.0, 1.0,
+                      wp.zeros(n, dtype=int, device=DEV), 0, heights], device=DEV)
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    x = base[:, :1] + c * pts[None, :, 0] - s * pts[None, :, 1]
+    ref = 2.0 + np.tan(a) * x - base[:, 2:3]
+    np.testing.assert_allclose(heights.numpy(), ref, atol=2e-4)
+    # base-relative terrain height
+    bh = wp.zeros(n, dtype=float, device=DEV)
+    tz = wp.zeros(n, dtype=float, device=DEV)
+    wp.launch(height_map.terrain_height_kernel, dim=n, inputs=[mesh.id, 1, wpa(base, wp.vec3), 1.0, bh, tz], device=DEV)
+    np.testing.assert_allclose(tz.numpy(), 2.0 + np.tan(a) * base[:, 0], atol=2e-4)
+    np.testing.assert_allclose(bh.numpy(), base[:, 2] - tz.numpy(), atol=1e-5)
+    # clipping: a base far above the terrain sees -clip * scale
+    wp.launch(height_map.height_map_kernel, dim=(1, 187),
+              inputs=[mesh.id, 1, wpa([[0.0, 0.0, 9.0]], wp.vec3), wpa([0.0]), wpa(pts, wp.vec2), 1.0, 1.0, 5.0,
+                      wp.zeros(1, dtype=int, device=DEV), 0, heights], device=DEV)
+    assert np.allclose(heights.numpy()[0], -5.0)
+
+
+def test_height_map_layout_is_17_by_11_at_10cm():
+    pts = height_map.height_map_points()
+    assert pts.shape == (187, 2)
+    assert np.isclose(pts[:, 0].min(), -0.8) and np.isclose(pts[:, 0].max(), 0.8)
+    assert np.isclose(pts[:, 1].min(), -0.5) and np.isclose(pts[:, 1].max(), 0.5)
+    assert np.allclose(pts[1] - pts[0], [0.0, 0.1])
+
+
+@pytest.mark.parametrize("kernel_module", [rewards, observations, terminations, actuation, height_map])
+def test_kernel_modules_name_kernels_with_suffix(kernel_module):
+    names = [k for k, v in vars(kernel_module).items() if isinstance(v, wp.Kernel)]
+    assert names and all(k.endswith("_kernel") for k in names)

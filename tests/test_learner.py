@@ -1,0 +1,448 @@
+"""Learner tests (CPU): GAE and PPO losses against hand-computed numbers, the estimator's regression loss,
+the information each variant's actor and critic can see, the std modes, the normaliser and the mini-batches."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from afr_newton.config import NetworkCfg, PPOCfg
+from afr_newton.networks import ActorCritic, EmpiricalNormalizer
+from afr_newton.ppo import PPO, adapt_learning_rate, gaussian_kl, ppo_losses
+from afr_newton.storage import RolloutStorage
+
+NUM_OBS, HISTORY, NUM_ETA, NUM_HEIGHT, NUM_ACTIONS = 42, 5, 36, 187, 12
+CRITIC_DIM = NUM_OBS + NUM_ETA + NUM_HEIGHT
+# Table II mass ranges; the base includes the payload [-2.5, 2.5] kg.
+MASS_LOW = [4.0 - 2.5, 0.3, 0.4, 0.1]
+MASS_HIGH = [28.0 + 2.5, 0.7, 4.0, 0.8]
+SMALL = dict(estimator_hidden=(64, 32), height_encoder_hidden=(32,), actor_hidden=(64, 32), critic_hidden=(64, 32))
+
+
+def make_ac(variant: str = "afr", std_mode: str = "network", **kw) -> ActorCritic:
+    cfg = NetworkCfg(variant=variant, std_mode=std_mode, **SMALL)
+    return ActorCritic(cfg, NUM_OBS, HISTORY, NUM_ETA, NUM_HEIGHT, NUM_ACTIONS, MASS_LOW, MASS_HIGH, **kw)
+
+
+def random_masses(n: int, gen: torch.Generator) -> torch.Tensor:
+    low, high = torch.tensor(MASS_LOW), torch.tensor(MASS_HIGH)
+    return low + (high - low) * torch.rand(n, 4, generator=gen)
+
+
+def random_inputs(n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    obs_history = torch.randn(n, HISTORY * NUM_OBS, generator=gen)
+    critic = torch.randn(n, CRITIC_DIM, generator=gen)
+    critic[:, :NUM_OBS] = obs_history[:, -NUM_OBS:]
+    critic[:, NUM_OBS:NUM_OBS + 4] = random_masses(n, gen)
+    return obs_history, critic
+
+
+# ---------------------------------------------------------------------------------------------------
+# GAE
+# ---------------------------------------------------------------------------------------------------
+
+GAMMA, LAM = 0.9, 0.5
+
+
+def tiny_rollout(with_bootstrap_values: bool) -> RolloutStorage:
+    """3 steps, 2 envs. env 0: time-out at t=1 (V(s_T) = 2). env 1: success at t=0 (V(s_T) = 10), then a
+    non-bootstrapped end at t=2. 99 marks bootstrap values that the mask must ignore."""
+    s = RolloutStorage(num_envs=2, num_steps=3, obs_dim=1, critic_dim=1, action_dim=1)
+    rewards = [[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]]
+    values = [[0.5, 1.0], [1.0, 1.0], [1.5, 1.0]]
+    dones = [[0.0, 1.0], [1.0, 0.0], [0.0, 1.0]]
+    bootstrap = [[0.0, 1.0], [1.0, 0.0], [0.0, 0.0]]
+    boot_values = [[99.0, 10.0], [2.0, 99.0], [99.0, 99.0]]
+    z = torch.zeros(2, 1)
+    for t in range(3):
+        s.add(obs=z, critic=z, actions=z, rewards=torch.tensor(rewards[t]), dones=torch.tensor(dones[t]),
+              values=torch.tensor(values[t]), log_probs=torch.zeros(2), mu=z, sigma=z + 1.0,
+              bootstrap=torch.tensor(bootstrap[t]),
+              bootstrap_values=torch.tensor(boot_values[t]) if with_bootstrap_values else None)
+    s.compute_returns(torch.tensor([4.0, 5.0]), GAMMA, LAM)
+    return s
+
+
+def test_gae_hand_computed():
+    s = tiny_rollout(with_bootstrap_values=True)
+    # env 0, gamma 0.9, lam 0.5:
+    #   t=2: delta = 3 + 0.9 * 4 - 1.5 = 5.1                      A = 5.1
+    #   t=1: time-out: r = 2 + 0.9 * 2 = 3.8; delta = 3.8 - 1 = 2.8  A = 2.8 (cut: done)
+    #   t=0: delta = 1 + 0.9 * 1 - 0.5 = 1.4                      A = 1.4 + 0.45 * 2.8 = 2.66
+    # env 1:
+    #   t=2: end without bootstrap: delta = 1 - 1 = 0 (last value 5 cut)   A = 0
+    #   t=1: delta = 1 + 0.9 * 1 - 1 = 0.9                        A = 0.9 + 0.45 * 0 = 0.9
+    #   t=0: success: r = 1 + 0.9 * 10 = 10; delta = 10 - 1 = 9   A = 9
+    expected_adv = torch.tensor([[2.66, 9.0], [2.8, 0.9], [5.1, 0.0]])
+    expected_ret = torch.tensor([[3.16, 10.0], [3.8, 1.9], [6.6, 1.0]])  # A + V
+    torch.testing.assert_close(s.advantages, expected_adv)
+    torch.testing.assert_close(s.returns, expected_ret)
+
+
+def test_success_step_return_includes_bootstrapped_value():
+    s = tiny_rollout(with_bootstrap_values=True)
+    # env 1 succeeds at t=0: the value target is r + gamma * V(s_T), not r alone.
+    assert s.returns[0, 1].item() == pytest.approx(1.0 + GAMMA * 10.0)
+    assert s.returns[0, 1].item() != pytest.approx(1.0)
+    # the time-out of env 0 at t=1 likewise
+    assert s.returns[1, 0].item() == pytest.approx(2.0 + GAMMA * 2.0)
+
+
+def test_bootstrap_values_default_to_step_value():
+    s = tiny_rollout(with_bootstrap_values=False)
+    # env 0, t=1: r = 2 + 0.9 * V(s_1) = 2 + 0.9 * 1 = 2.9, A = 1.9; t=0: A = 1.4 + 0.45 * 1.9 = 2.255
+    # env 1, t=0: r = 1 + 0.9 * 1 = 1.9, A = 0.9
+    torch.testing.assert_close(s.advantages, torch.tensor([[2.255, 0.9], [1.9, 0.9], [5.1, 0.0]]))
+    torch.testing.assert_close(s.returns, torch.tensor([[2.755, 1.9], [2.9, 1.9], [6.6, 1.0]]))
+
+
+def test_storage_guards():
+    s = RolloutStorage(2, 1, 1, 1, 1)
+    z = torch.zeros(2, 1)
+    args = dict(obs=z, critic=z, actions=z, rewards=torch.zeros(2), dones=torch.zeros(2), values=torch.zeros(2),
+                log_probs=torch.zeros(2), mu=z, sigma=z)
+    s.add(**args)
+    with pytest.raises(RuntimeError):
+        s.add(**args)
+    s.clear()
+    with pytest.raises(RuntimeError):
+        s.compute_returns(torch.zeros(2), 0.99, 0.95)
+
+
+# ---------------------------------------------------------------------------------------------------
+# PPO losses and schedule
+# ---------------------------------------------------------------------------------------------------
+
+
+def test_ppo_losses_hand_computed():
+    old = torch.zeros(3)
+    new = torch.log(torch.tensor([1.5, 0.5, 1.0]))  # ratios 1.5, 0.5, 1.0
+    adv = torch.tensor([1.0, -2.0, 0.5])
+    values = torch.tensor([1.0, 2.0, 0.0])
+    old_values = torch.tensor([0.5, 2.1, 0.0])
+    returns = torch.tensor([2.0, 1.0, 1.0])
+    entropy = torch.tensor([1.0, 2.0, 3.0])
+    out = ppo_losses(new, old, adv, values, old_values, returns, entropy, clip_param=0.2, use_clipped_value_loss=True)
+    # surrogate: -min(1.5 * 1, 1.2 * 1) = -1.2; -min(0.5 * -2, 0.8 * -2) = 1.6; -min(0.5, 0.5) = -0.5
+    assert out["surrogate"].item() == pytest.approx((-1.2 + 1.6 - 0.5) / 3)
+    # value, clipped: V_clip = (0.7, 2.0, 0.0); max((1-2)^2, (0.7-2)^2) = 1.69; max(1, 1) = 1; max(1, 1) = 1
+    assert out["value"].item() == pytest.approx((1.69 + 1.0 + 1.0) / 3)
+    assert out["entropy"].item() == pytest.approx(2.0)
+    assert out["clip_fraction"].item() == pytest.approx(2.0 / 3.0)
+    plain = ppo_losses(new, old, adv, values, old_values, returns, entropy, 0.2, use_clipped_value_loss=False)
+    assert plain["value"].item() == pytest.approx(1.0)  # (1 + 1 + 1) / 3
+    assert plain["surrogate"].item() == pytest.approx(out["surrogate"].item())
+
+
+def test_gaussian_kl_hand_computed():
+    zero, one = torch.zeros(1, 2), torch.ones(1, 2)
+    # mean shift 1, equal std 1: 0.5 per dim
+    assert gaussian_kl(zero, one, one, one).item() == pytest.approx(1.0)
+    # same mean, std 1 -> 2: log 2 + 1/8 - 1/2 per dim
+    assert gaussian_kl(zero, one, zero, 2 * one).item() == pytest.approx(2 * (math.log(2.0) + 0.125 - 0.5))
+
+
+def test_adaptive_learning_rate():
+    lr = torch.tensor(1.0e-3)
+    d = 0.01
+    assert adapt_learning_rate(lr, torch.tensor(0.03), d).item() == pytest.approx(1.0e-3 / 1.5)
+    assert adapt_learning_rate(lr, torch.tensor(0.001), d).item() == pytest.approx(1.5e-3)
+    assert adapt_learning_rate(lr, torch.tensor(0.01), d).item() == pytest.approx(1.0e-3)
+    assert adapt_learning_rate(torch.tensor(1.2e-5), torch.tensor(1.0), d).item() == pytest.approx(1.0e-5)
+    assert adapt_learning_rate(torch.tensor(9.0e-3), torch.tensor(0.0), d).item() == pytest.approx(1.0e-2)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Estimator
+# ---------------------------------------------------------------------------------------------------
+
+
+def test_mass_targets_normalised():
+    ac = make_ac()
+    low, high = torch.tensor([MASS_LOW]), torch.tensor([MASS_HIGH])
+    critic = torch.zeros(3, CRITIC_DIM)
+    critic[0, NUM_OBS:NUM_OBS + 4] = low
+    critic[1, NUM_OBS:NUM_OBS + 4] = high
+    critic[2, NUM_OBS:NUM_OBS + 4] = 0.5 * (low + high)
+    t = ac.mass_targets(critic)
+    torch.testing.assert_close(t, torch.tensor([[-1.0] * 4, [1.0] * 4, [0.0] * 4]))
+    torch.testing.assert_close(ac.denormalize_masses(t), critic[:, NUM_OBS:NUM_OBS + 4])
+    assert "mass_center" in ac.state_dict() and "mass_scale" in ac.state_dict()
+
+
+@pytest.mark.parametrize("variant", ["afr", "afr_raw"])
+def test_estimator_regression_reaches_estimator_and_lowers_error(variant):
+    torch.manual_seed(0)
+    ac = make_ac(variant)
+    learner = PPO(ac, PPOCfg())
+    obs_history, critic = random_inputs(256, seed=1)
+    # Learnable masses: a fixed function of the current frame.
+    low, high = torch.tensor(MASS_LOW), torch.tensor(MASS_HIGH)
+    critic[:, NUM_OBS:NUM_OBS + 4] = low + (high - low) * torch.sigmoid(obs_history[:, -NUM_OBS:-NUM_OBS + 4])
+
+    _, m_hat = ac.policy_and_estimate(obs_history)
+    loss, _ = learner.estimator_loss(m_hat, critic)
+    loss.backward()
+    for p in ac.estimator_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0
+    for p in ac.critic.parameters():
+        assert p.grad is None
+    ac.zero_grad(set_to_none=True)
+
+    # The actor loss reaches the estimator too (joint training).
+    ac.distribution(obs_history).mean.sum().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in ac.estimator_parameters())
+    ac.zero_grad(set_to_none=True)
+
+    def rmse_kg() -> float:
+        with torch.no_grad():
+            return (ac.estimate_masses(obs_history) - critic[:, NUM_OBS:NUM_OBS + 4]).square().mean().sqrt().item()
+
+    before = rmse_kg()
+    opt = torch.optim.Adam(ac.estimator_parameters(), lr=1.0e-3)
+    for _ in range(100):
+        _, m_hat = ac.policy_and_estimate(obs_history)
+        loss, _ = learner.estimator_loss(m_hat, critic)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = rmse_kg()
+    assert after < 0.5 * before, (before, after)
+
+
+def test_ppo_variant_has_no_estimator():
+    ac = make_ac("ppo")
+    obs_history, _ = random_inputs(4)
+    assert ac.estimate_masses(obs_history) is None
+    assert not ac.has_estimator and ac.estimator_parameters() == []
+
+
+# ---------------------------------------------------------------------------------------------------
+# What each variant sees
+# ---------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", ["afr", "afr_raw", "ppo"])
+def test_privileged_inputs_reach_only_the_critic_of_afr_variants(variant):
+    torch.manual_seed(0)
+    ac = make_ac(variant)
+    obs_history, critic = random_inputs(16, seed=2)
+    for seed in range(3):  # non-trivial normaliser statistics
+        h, c = random_inputs(64, seed=10 + seed)
+        ac.update_normalization(3.0 * h + 1.0, 2.0 * c - 1.0)
+    gen = torch.Generator().manual_seed(3)
+    perturbed = critic.clone()
+    perturbed[:, NUM_OBS:] += torch.randn(16, NUM_ETA + NUM_HEIGHT, generator=gen)
+    eta_only = critic.clone()
+    eta_only[:, NUM_OBS:NUM_OBS + NUM_ETA] += 1.0
+    height_only = critic.clone()
+    height_only[:, NUM_OBS + NUM_ETA:] += 1.0
+
+    with torch.no_grad():
+        outputs = {}
+        for name, state in (("base", critic), ("both", perturbed), ("eta", eta_only), ("height", height_only)):
+            dist = ac.distribution(obs_history)
+            outputs[name] = (dist.mean, dist.stddev, ac.act_inference(obs_history), ac.evaluate(state))
+    for name in ("both", "eta", "height"):
+        for a, b in zip(outputs["base"][:3], outputs[name][:3]):
+            assert torch.equal(a, b)  # the actor never sees eta or the height map
+        v_base, v_pert = outputs["base"][3], outputs[name][3]
+        if variant == "ppo":
+            assert torch.equal(v_base, v_pert)
+        else:
+            assert not torch.allclose(v_base, v_pert)
+    # sanity: the ppo critic does read o_t
+    shifted = critic.clone()
+    shifted[:, :NUM_OBS] += 1.0
+    with torch.no_grad():
+        assert not torch.allclose(ac.evaluate(shifted), outputs["base"][3])
+
+
+def test_ppo_actor_reads_only_the_newest_frame():
+    ac = make_ac("ppo")
+    obs_history, _ = random_inputs(8)
+    older = obs_history.clone()
+    older[:, :-NUM_OBS] += 1.0
+    with torch.no_grad():
+        assert torch.equal(ac.act_inference(obs_history), ac.act_inference(older))
+    afr = make_ac("afr")
+    with torch.no_grad():
+        assert not torch.allclose(afr.act_inference(obs_history), afr.act_inference(older))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Std modes and an end-to-end update
+# ---------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("std_mode", ["network", "learned"])
+def test_std_modes(std_mode):
+    torch.manual_seed(0)
+    ac = make_ac("afr", std_mode)
+    cfg = ac.actor
+    obs_history, _ = random_inputs(8)
+    dist = ac.distribution(obs_history)
+    init_std, min_std = NetworkCfg().init_std, NetworkCfg().min_std
+    torch.testing.assert_close(dist.stddev, torch.full((8, NUM_ACTIONS), init_std))
+    actions, log_prob = ac.act(obs_history)
+    assert actions.shape == (8, NUM_ACTIONS) and log_prob.shape == (8,)
+    log_prob_grad = ac.distribution(obs_history).log_prob(actions).sum()
+    log_prob_grad.backward()
+    std_params = [cfg.std_param] if std_mode == "learned" else list(cfg.std_head.parameters())
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in std_params)
+    with torch.no_grad():
+        for p in std_params:
+            p.add_(torch.randn_like(p))
+        std = ac.distribution(obs_history).stddev
+    assert (std >= min_std).all()
+    varies = not torch.allclose(std, std[:1].expand_as(std))
+    assert varies == (std_mode == "network")
+
+
+def fill_random_rollout(storage: RolloutStorage, ac: ActorCritic, gen: torch.Generator) -> None:
+    for t in range(storage.num_steps):
+        obs_history, critic = random_inputs(storage.num_envs, seed=100 + t)
+        ac.update_normalization(obs_history, critic)
+        with torch.no_grad():
+            sample = ac.sample(obs_history)
+            values = ac.evaluate(critic)
+        dones = (torch.rand(storage.num_envs, generator=gen) < 0.2).float()
+        storage.add(obs=obs_history, critic=critic, actions=sample.actions,
+                    rewards=torch.randn(storage.num_envs, generator=gen), dones=dones, values=values,
+                    log_probs=sample.log_prob, mu=sample.mean, sigma=sample.std, bootstrap=dones,
+                    bootstrap_values=values + 0.1)
+
+
+@pytest.mark.parametrize("variant", ["afr", "afr_raw", "ppo"])
+@pytest.mark.parametrize("std_mode", ["network", "learned"])
+def test_update_runs_for_every_variant(variant, std_mode):
+    torch.manual_seed(0)
+    ac = make_ac(variant, std_mode)
+    cfg = dataclasses.replace(PPOCfg(), num_mini_batches=2, num_learning_epochs=2)
+    learner = PPO(ac, cfg)
+    storage = RolloutStorage(16, 4, HISTORY * NUM_OBS, CRITIC_DIM, NUM_ACTIONS)
+    gen = torch.Generator().manual_seed(0)
+    fill_random_rollout(storage, ac, gen)
+    learner.compute_returns(storage, random_inputs(16, seed=999)[1])
+    before = [p.detach().clone() for p in ac.parameters()]
+    stats = learner.update(storage)
+    expected = {"surrogate", "value", "entropy", "clip_fraction", "kl", "loss", "lr"}
+    if variant != "ppo":
+        expected |= {"estimator_mse", "estimator_mse_kg2", "estimator_rmse_kg"}
+    assert set(stats) == expected
+    assert all(torch.isfinite(v).all() and v.dim() == 0 for v in stats.values())
+    assert any(not torch.equal(a, b) for a, b in zip(before, ac.parameters()))
+    assert ADAPTIVE_BOUNDS[0] <= stats["lr"].item() <= ADAPTIVE_BOUNDS[1]
+    # checkpoint round trip keeps a tensor learning rate
+    learner.load_state_dict(learner.state_dict())
+    assert torch.is_tensor(learner.learning_rate)
+
+
+ADAPTIVE_BOUNDS = (1.0e-5, 1.0e-2)
+
+
+def test_gradient_and_scalar_hooks_are_called():
+    ac = make_ac("afr")
+    calls = {"grad": 0, "scalar": 0}
+
+    def reduce_gradients(params):
+        calls["grad"] += 1
+        assert any(p.grad is not None for p in params)
+
+    def reduce_scalar(x):
+        calls["scalar"] += 1
+        return x
+
+    cfg = dataclasses.replace(PPOCfg(), num_mini_batches=2, num_learning_epochs=3)
+    learner = PPO(ac, cfg, reduce_gradients=reduce_gradients, reduce_scalar=reduce_scalar)
+    storage = RolloutStorage(8, 2, HISTORY * NUM_OBS, CRITIC_DIM, NUM_ACTIONS)
+    fill_random_rollout(storage, ac, torch.Generator().manual_seed(1))
+    learner.compute_returns(storage, random_inputs(8)[1])
+    learner.update(storage)
+    assert calls == {"grad": 6, "scalar": 6}
+
+
+# ---------------------------------------------------------------------------------------------------
+# Normaliser
+# ---------------------------------------------------------------------------------------------------
+
+
+def test_normalizer_matches_numpy():
+    rng = np.random.default_rng(0)
+    norm = EmpiricalNormalizer(6)
+    seen = []
+    for size, loc, scale in ((7, 0.0, 1.0), (100, 3.0, 0.5), (1, -2.0, 4.0), (33, 10.0, 2.0), (500, 1.0, 0.1)):
+        batch = rng.normal(loc, scale, size=(size, 6)).astype(np.float32)
+        seen.append(batch)
+        norm.update(torch.from_numpy(batch))
+        data = np.concatenate(seen).astype(np.float64)
+        np.testing.assert_allclose(norm.mean.numpy(), data.mean(0), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(norm.var.numpy(), data.var(0), rtol=1e-5, atol=1e-6)
+        assert norm.count.item() == data.shape[0]
+    x = torch.from_numpy(rng.normal(size=(4, 6)).astype(np.float32))
+    expected = np.clip((x.numpy() - data.mean(0)) / np.sqrt(data.var(0) + norm.eps), -5.0, 5.0)
+    np.testing.assert_allclose(norm(x).numpy(), expected, rtol=1e-4, atol=1e-4)
+    assert norm(torch.full((1, 6), 1.0e6)).max().item() == pytest.approx(5.0)
+    # state dict round trip
+    other = EmpiricalNormalizer(6)
+    other.load_state_dict(norm.state_dict())
+    torch.testing.assert_close(other(x), norm(x))
+
+
+def test_normalizer_reduce_fn_combines_processes():
+    """Two 'processes' whose reduce_fn sums their batch statistics end with the stats of both batches."""
+    rng = np.random.default_rng(1)
+    xa = torch.from_numpy(rng.normal(1.0, 2.0, size=(50, 3)).astype(np.float32))
+    xb = torch.from_numpy(rng.normal(-1.0, 0.5, size=(30, 3)).astype(np.float32))
+    a, b = EmpiricalNormalizer(3), EmpiricalNormalizer(3)
+    a.update(xa, reduce_fn=lambda s: s + b.batch_stats(xb))
+    b.update(xb, reduce_fn=lambda s: s + a.batch_stats(xa))
+    data = torch.cat((xa, xb)).double().numpy()
+    for n in (a, b):
+        np.testing.assert_allclose(n.mean.numpy(), data.mean(0), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(n.var.numpy(), data.var(0), rtol=1e-5, atol=1e-6)
+        assert n.count.item() == 80
+
+
+def test_history_normalised_per_frame():
+    ac = make_ac("afr")
+    frames = torch.randn(20, HISTORY, NUM_OBS) * 3.0 + 2.0
+    hist = frames.reshape(20, -1)
+    ac.update_normalization(hist)
+    # only the newest frame o_t is counted (older frames were counted at their own step) ...
+    assert ac.obs_normalizer.count.item() == 20
+    torch.testing.assert_close(ac.obs_normalizer.mean, frames[:, -1].mean(0))
+    # ... and every frame of the history goes through the same normaliser as o_t
+    out = ac.normalize_history(hist).reshape(20, HISTORY, NUM_OBS)
+    torch.testing.assert_close(out, ac.obs_normalizer(frames))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Mini-batches
+# ---------------------------------------------------------------------------------------------------
+
+
+def test_mini_batches_cover_every_sample_once_per_epoch():
+    T, N = 3, 5
+    s = RolloutStorage(N, T, obs_dim=1, critic_dim=1, action_dim=1)
+    s.obs.copy_(torch.arange(T * N, dtype=torch.float32).view(T, N, 1))
+    s.returns.copy_(torch.arange(T * N, dtype=torch.float32).view(T, N))
+    s.step = T
+    gen = torch.Generator().manual_seed(0)
+    num_mb, epochs = 4, 3
+    batches = list(s.mini_batch_generator(num_mb, epochs, gen))
+    assert len(batches) == num_mb * epochs
+    orders = []
+    for e in range(epochs):
+        epoch = batches[e * num_mb:(e + 1) * num_mb]
+        ids = torch.cat([b.obs.view(-1) for b in epoch])
+        torch.testing.assert_close(torch.cat([b.returns for b in epoch]), ids)  # fields stay aligned
+        assert sorted(ids.long().tolist()) == list(range(T * N))
+        assert max(len(b.obs) for b in epoch) - min(len(b.obs) for b in epoch) <= 1
+        orders.append(ids.long().tolist())
+    assert orders[0] != orders[1] or orders[1] != orders[2]  # reshuffled each epoch
