@@ -231,7 +231,9 @@ class ContactCfg:
     """Contact buffer sizing. Undersized buffers drop contacts silently in Newton; we size from the
     world count and count overflow on the device."""
 
-    per_world: int = 128  # rigid contacts budgeted per world
+    per_world: int = 128  # rigid contacts budgeted per world (a supine Go1 on a plane makes ~30)
+    # broad-phase candidate shape pairs per world (robot shapes x nearby terrain boxes)
+    pairs_per_world: int = 384
     soft_contact_margin: float = 0.01  # m
 
 
@@ -291,8 +293,8 @@ class EnvCfg:
             raise ValueError("RewardParams.soft_position_fraction must be in (0, 1]")
         if self.terrain.num_levels < 1 or self.terrain.tile_size <= 1.0:
             raise ValueError("TerrainCfg.num_levels must be >= 1 and tile_size > 1 m")
-        if self.contacts.per_world < 1:
-            raise ValueError("ContactCfg.per_world must be >= 1")
+        if self.contacts.per_world < 1 or self.contacts.pairs_per_world < 1:
+            raise ValueError("ContactCfg.per_world and pairs_per_world must be >= 1")
         self.randomization.validate()
 
 

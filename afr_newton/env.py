@@ -326,7 +326,8 @@ class FallRecoveryEnv:
             sc.solver.step(self.state_0, self.state_1, self.control, sc.contacts, cfg.sim_dt, observables=sc.observables)
             self.state_0, self.state_1 = self.state_1, self.state_0
             self._launch(contacts.count_overflow_kernel, n, [
-                sc.contacts.rigid_contact_count, sc.contacts.rigid_contact_max, sc.observables.overflow, self.counters,
+                sc.contacts.rigid_contact_count, sc.contacts.rigid_contact_max, sc.pipeline.broad_phase_pair_count,
+                sc.pipeline.shape_pairs_max, sc.observables.overflow, self.counters,
             ])
         if cfg.decimation % 2 == 1:  # keep the graph's buffers fixed: the result always lands in state_0
             self.state_1.assign(self.state_0)
@@ -506,7 +507,8 @@ class FallRecoveryEnv:
         if raise_on_overflow and (c[0] > 0 or c[1] > 0):
             raise ContactOverflowError(
                 f"contact buffers overflowed ({report}); contacts were dropped. Raise "
-                f"EnvCfg.contacts.per_world (now {self.cfg.contacts.per_world})."
+                f"EnvCfg.contacts.per_world (now {self.cfg.contacts.per_world}) or pairs_per_world (now "
+                f"{self.cfg.contacts.pairs_per_world})."
             )
         return report
 

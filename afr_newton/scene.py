@@ -162,6 +162,8 @@ def build_scene(cfg: EnvCfg, spec: RobotSpec, terrain: TerrainGrid, device: str)
         rigid_contact_max=rigid_contact_max,
         broad_phase="sap",
         soft_contact_max=0,
+        # the worst-case default (all pairs of a world, the global terrain boxes included) is billions
+        shape_pairs_max=cfg.contacts.pairs_per_world * n,
     )
     contacts = pipeline.contacts()
     s = cfg.solver

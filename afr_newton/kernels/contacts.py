@@ -85,16 +85,19 @@ ITERATION_LIMIT_BITS = wp.constant(512 | 1024)
 def count_overflow_kernel(
     contact_count: wp.array[wp.int32],
     contact_max: int,
+    pair_count: wp.array[wp.int32],
+    pair_max: int,
     solver_overflow: wp.array[wp.int32],
     # outputs
     overflow_counter: wp.array[wp.int32],
 ):
     """Count, on the device, substeps in which the collision pipeline produced more contacts than its
-    buffer holds (Newton drops them silently; ``overflow_counter[0]``), world-substeps in which the
+    buffer holds, or its broad phase more candidate pairs than it has room for (Newton drops both
+    silently; ``overflow_counter[0]``), world-substeps in which the
     solver reported a capacity overflow (``[1]``) and world-substeps that hit the solver's iteration
     limits (``[3]``; slot 2 is the env's non-finite count). Launched with dim = world count."""
     w = wp.tid()
-    if w == 0 and contact_count[0] > contact_max:
+    if w == 0 and (contact_count[0] > contact_max or pair_count[0] > pair_max):
         wp.atomic_add(overflow_counter, 0, 1)
     bits = solver_overflow[w]
     if (bits & CAPACITY_OVERFLOW_BITS) != 0:

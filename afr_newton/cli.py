@@ -1,0 +1,190 @@
+"""The ``afr-newton`` command line: train, evaluate (play), export, terrain.
+
+    afr-newton train --robot go1 --terrain all --variant afr --num-envs 4096 --iterations 1500 --device cuda
+    afr-newton train --resume runs/go1_afr_all_s0            # continue where it stopped
+    afr-newton evaluate runs/.../model_1500.pt --terrain all --episodes 50
+    afr-newton export runs/.../model_1500.pt --out exported/
+    afr-newton terrain --out terrain_out/
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+
+def _device_default() -> str:
+    import warp as wp
+
+    return "cuda" if wp.is_cuda_available() else "cpu"
+
+
+def _terrain_types(arg: str) -> tuple[str, ...]:
+    return tuple(t.strip() for t in arg.split(",") if t.strip())
+
+
+def cmd_train(args) -> int:
+    import torch
+    import warp as wp
+
+    from .checkpoint import latest_checkpoint
+    from .config import TrainCfg, randomization_preset
+    from .env import FallRecoveryEnv
+    from .logger import TrainLogger
+    from .runner import OnPolicyRunner, config_from_checkpoint
+
+    wp.config.quiet = True
+    resume_path = None
+    if args.resume:
+        p = Path(args.resume)
+        resume_path = latest_checkpoint(p) if p.is_dir() else p
+        if resume_path is None:
+            raise SystemExit(f"--resume {p}: no model_*.pt in that folder")
+        cfg = config_from_checkpoint(resume_path)
+        run_dir = resume_path.parent
+        if args.iterations is not None:
+            cfg.iterations = args.iterations
+    else:
+        cfg = TrainCfg()
+        cfg.env.robot = args.robot
+        cfg.env.num_envs = args.num_envs
+        cfg.env.seed = args.seed
+        cfg.env.terrain = dataclasses.replace(cfg.env.terrain, types=_terrain_types(args.terrain))
+        cfg.env.randomization = randomization_preset(args.randomization)
+        cfg.network = dataclasses.replace(cfg.network, variant=args.variant)
+        if args.steps_per_env:
+            cfg.ppo.num_steps_per_env = args.steps_per_env
+        cfg.iterations = args.iterations if args.iterations is not None else 1500
+        cfg.save_interval = args.save_interval
+        name = args.run_name or f"{args.robot}_{args.variant}_{args.terrain.replace(',', '+')}_s{args.seed}"
+        run_dir = Path(args.log_dir) / name
+    device = args.device or _device_default()
+    cfg.env.device = "cuda:0" if device == "cuda" else device
+    cfg.validate()
+    env = FallRecoveryEnv(cfg.env)
+    runner = OnPolicyRunner(env, cfg, log_dir=run_dir)
+    if resume_path is not None:
+        runner.load(resume_path)
+        print(f"resumed from {resume_path} at iteration {runner.iteration}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
+    remaining = max(cfg.iterations - runner.iteration, 0)
+    logger = TrainLogger(run_dir, total=cfg.iterations, start=runner.iteration, progress=not args.no_progress)
+    try:
+        runner.learn(remaining, logger=logger)
+    finally:
+        logger.close()
+    if remaining == 0 and runner.iteration == 0:
+        runner.save(run_dir / "model_0.pt")
+    print(f"run folder: {run_dir}  (TensorBoard: tensorboard --logdir {run_dir})")
+    del torch
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from .evaluate import evaluate_checkpoint
+
+    device = args.device or _device_default()
+    result = evaluate_checkpoint(
+        args.checkpoint, terrains=_terrain_types(args.terrain), episodes=args.episodes, robot=args.robot,
+        device="cuda:0" if device == "cuda" else device, seed=args.seed, randomization=args.randomization,
+        out_dir=args.out,
+    )
+    print(result.table())
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .export import export_policy
+
+    paths = export_policy(args.checkpoint, args.out, onnx=not args.no_onnx)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def cmd_terrain(args) -> int:
+    from .config import TerrainCfg
+    from .terrain import TerrainGrid, export_grid, overview_png
+
+    cfg = TerrainCfg(types=_terrain_types(args.terrain), num_levels=args.levels, tile_size=args.tile_size,
+                     seed=args.seed)
+    grid = TerrainGrid.build(cfg)
+    out = Path(args.out)
+    paths = export_grid(grid, out, formats=tuple(args.formats.split(",")))
+    paths += overview_png(grid, out / "overview.png")
+    print(grid.summary())
+    for p in paths:
+        print(p)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="afr-newton", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train a fall-recovery policy")
+    t.add_argument("--robot", default="go1")
+    t.add_argument("--terrain", default="all", help="'all', 'flat' or comma-separated terrain names")
+    t.add_argument("--variant", default="afr", choices=["afr", "afr_raw", "ppo"])
+    t.add_argument("--num-envs", type=int, default=None)
+    t.add_argument("--iterations", type=int, default=None)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--device", default=None, help="cuda or cpu (default: cuda if available)")
+    t.add_argument("--randomization", default="table2", choices=["table2", "payload", "none"])
+    t.add_argument("--steps-per-env", type=int, default=None)
+    t.add_argument("--save-interval", type=int, default=50)
+    t.add_argument("--log-dir", default="runs")
+    t.add_argument("--run-name", default="")
+    t.add_argument("--resume", default=None, help="a run folder or a model_*.pt to continue from")
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("evaluate", aliases=["play"], help="success rate and recovery time per terrain (Table III)")
+    e.add_argument("checkpoint")
+    e.add_argument("--terrain", default="all")
+    e.add_argument("--episodes", type=int, default=50)
+    e.add_argument("--robot", default=None, help="zero-shot transfer: evaluate on another robot")
+    e.add_argument("--randomization", default="payload", choices=["table2", "payload", "none"])
+    e.add_argument("--device", default=None)
+    e.add_argument("--seed", type=int, default=1000)
+    e.add_argument("--out", default=None, help="folder for the JSON table and plots")
+    e.set_defaults(func=cmd_evaluate)
+
+    x = sub.add_parser("export", help="TorchScript + ONNX + JSON deployment spec")
+    x.add_argument("checkpoint")
+    x.add_argument("--out", required=True)
+    x.add_argument("--no-onnx", action="store_true")
+    x.set_defaults(func=cmd_export)
+
+    g = sub.add_parser("terrain", help="export the terrain grid (OBJ/PLY) and a PNG overview")
+    g.add_argument("--out", required=True)
+    g.add_argument("--terrain", default="all")
+    g.add_argument("--levels", type=int, default=10)
+    g.add_argument("--tile-size", type=float, default=4.0)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--formats", default="obj,ply")
+    g.set_defaults(func=cmd_terrain)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "train" and args.num_envs is None and not args.resume:
+        args.num_envs = 4096 if _device_default() == "cuda" else 32
+    if args.command == "train" and args.iterations is None and not args.resume:
+        args.iterations = 1500 if _device_default() == "cuda" else 20
+    try:
+        return args.func(args)
+    except (ValueError, RuntimeError) as exc:
+        if type(exc).__name__ in ("CheckpointError", "ValueError"):
+            print(f"afr-newton: error: {exc}", file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())
