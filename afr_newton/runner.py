@@ -136,7 +136,6 @@ class OnPolicyRunner:
                 st.add(obs=obs_hist_in, critic=critic_in, actions=sample.actions, rewards=rewards, dones=dones,
                        values=values, log_probs=sample.log_prob, mu=sample.mean, sigma=sample.std,
                        bootstrap=bootstrap, bootstrap_values=bootstrap_values)
-                ac.update_normalization(hist, critic_next, reduce_fn=self.reduce_sum)
                 self.stats.add_step(rewards, dones, info, eps)
                 critic = critic_next
             self.alg.compute_returns(st, critic)
@@ -152,6 +151,11 @@ class OnPolicyRunner:
             self.rollout()
             t1 = time.perf_counter()
             losses = self.alg.update(self.storage)
+            losses["action_std"] = self.storage.sigma.mean()
+            # The normalisers learn from the rollout after the update, so that the policy that sampled
+            # the actions and the one PPO compares it with (KL, ratio) see the same normalisation.
+            st = self.storage
+            self.ac.update_normalization(st.obs.flatten(0, 1), st.critic.flatten(0, 1), reduce_fn=self.reduce_sum)
             self.storage.clear()
             self.iteration += 1
             steps = self.env.num_envs * self.cfg.ppo.num_steps_per_env
@@ -182,7 +186,6 @@ class OnPolicyRunner:
         row["learning_s"] = t2 - t1
         row["total_steps"] = float(self.total_steps)
         row["nonfinite_worlds"] = float(health["nonfinite_worlds"])
-        row["action_std"] = float(self.storage.sigma.mean()) if self.storage.step else 0.0
         return row
 
     # ----------------------------------------------------------------------------------------------

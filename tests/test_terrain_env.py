@@ -1,0 +1,75 @@
+"""Go1 on the real terrain grid: supine starts on the hard features at top difficulty, random actions,
+no fall-through and no contact overflow; and the terrain-relative height the rewards use."""
+
+import numpy as np
+import torch
+
+from afr_newton.config import EnvCfg, TERRAIN_TYPES, TerrainCfg
+from afr_newton.env import FallRecoveryEnv
+from afr_newton.terrain import quat_to_matrix
+
+
+def shape_centers(env) -> np.ndarray:
+    """World positions (N, S, 3) of every robot collision shape's centre."""
+    m = env.scene.model
+    n, spw = env.num_envs, env.scene.shapes_per_world
+    bq = env.state_0.body_q.numpy()
+    sb = m.shape_body.numpy()[: n * spw]
+    st = m.shape_transform.numpy()[: n * spw]
+    rot = quat_to_matrix(bq[sb, 3:7])
+    return (bq[sb, :3] + np.einsum("kij,kj->ki", rot, st[:, :3])).reshape(n, spw, 3)
+
+
+def deepest_penetration(env) -> float:
+    """How far [m] the deepest robot shape centre lies inside a terrain box or below the ground (0 if none)."""
+    boxes = env.terrain.boxes
+    p = shape_centers(env).reshape(-1, 3)
+    rot = quat_to_matrix(boxes.quats)  # (K, 3, 3)
+    local = np.einsum("kji,pkj->pki", rot, p[:, None, :] - boxes.centers[None])  # R^T (p - c)
+    q = np.abs(local) - boxes.half_extents[None]
+    sdf = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(-1), 0.0)
+    inside = np.maximum(-sdf.min(axis=1), 0.0)
+    below = np.maximum(-p[:, 2], 0.0)
+    return float(np.maximum(inside, below).max())
+
+
+def test_no_fall_through_on_any_terrain_at_top_difficulty():
+    cfg = EnvCfg(num_envs=2 * len(TERRAIN_TYPES), device="cpu", seed=3)
+    cfg.terrain = TerrainCfg(types=("all",), num_levels=2, curriculum=False)
+    env = FallRecoveryEnv(cfg)
+    env.levels.fill_(1)  # the hardest row for every world
+    env.reset()
+    types = env.info["terrain_types"].numpy()
+    assert sorted(set(types.tolist())) == list(range(len(TERRAIN_TYPES)))
+    # spawned on the features of their tile: within the tile, near one of its spawn points
+    pos = env.base_pos.numpy()
+    spawn = env.terrain.spawn_points[1]  # (types, 16, 3)
+    for w in range(env.num_envs):
+        d = np.linalg.norm(spawn[types[w], :, :2] - pos[w, :2], axis=1).min()
+        assert d < cfg.reset.spawn_xy_jitter * 1.5 + 0.05, (w, d)
+    clear0 = env.lowest_clearance()
+    assert np.all(clear0 > -1e-3) and np.all(clear0 < cfg.reset.max_drop + 1e-3)
+    g = torch.Generator().manual_seed(0)
+    worst = 0.0
+    for step in range(100):  # 2 s
+        _, _, r, done, info = env.step(torch.randn(env.num_envs, 12, generator=g))
+        assert torch.isfinite(r).all()
+        if step % 5 == 4:
+            worst = max(worst, deepest_penetration(env))
+    assert worst < 0.03, f"a robot shape sank {worst:.3f} m into the terrain"
+    health = env.check_health()
+    assert health["contact_overflow_substeps"] == 0 and health["nonfinite_worlds"] == 0
+    # the check itself sees a robot that is inside the terrain
+    tall = int(np.argmax(env.terrain.boxes.half_extents[:, 2]))
+    env.set_pose([0], base_pos=[env.terrain.boxes.centers[tall]], base_quat=[[0, 0, 0, 1]], joint_pos=[env.spec.q_stand])
+    assert deepest_penetration(env) > 0.05
+
+
+def test_base_height_is_relative_to_the_terrain_below():
+    cfg = EnvCfg(num_envs=4, device="cpu", spawn_upright=True)
+    cfg.terrain = TerrainCfg(types=("stairs",), num_levels=2, curriculum=False)
+    env = FallRecoveryEnv(cfg)
+    pos = env.base_pos.numpy()
+    surface = env.terrain.surface_height(pos[:, :2])
+    np.testing.assert_allclose(env.terrain_z.numpy(), surface, atol=2e-3)
+    np.testing.assert_allclose(env.info["base_height"].numpy(), pos[:, 2] - surface, atol=2e-3)

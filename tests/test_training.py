@@ -1,0 +1,125 @@
+"""Training on the CPU: resume, variants, export, the rsl_rl interface, and that learning does something."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+from conftest import flat_cfg
+
+from afr_newton.checkpoint import CheckpointError, load_checkpoint
+from afr_newton.config import TrainCfg
+from afr_newton.env import FallRecoveryEnv
+from afr_newton.runner import OnPolicyRunner
+
+
+def small_train_cfg(num_envs=8, steps=8, variant="afr") -> TrainCfg:
+    cfg = TrainCfg()
+    cfg.env = flat_cfg(num_envs)
+    cfg.ppo.num_steps_per_env = steps
+    cfg.ppo.num_mini_batches = 2
+    cfg.ppo.num_learning_epochs = 2
+    cfg.network = dataclasses.replace(cfg.network, variant=variant, actor_hidden=(64, 64), critic_hidden=(64, 64),
+                                      estimator_hidden=(64,), height_encoder_hidden=(64,))
+    cfg.save_interval = 2
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def small_env():
+    return FallRecoveryEnv(small_train_cfg().env)
+
+
+def params(runner):
+    return {k: v.detach().clone() for k, v in runner.ac.state_dict().items()}
+
+
+def test_resume_is_bit_for_bit(tmp_path):
+    cfg = small_train_cfg()
+    r1 = OnPolicyRunner(FallRecoveryEnv(cfg.env), cfg, log_dir=tmp_path)
+    r1.learn(2)
+    ckpt = tmp_path / "model_2.pt"
+    assert ckpt.exists() and not list(tmp_path.glob("*.tmp"))
+    r1.learn(2)
+    p1 = params(r1)
+    r2 = OnPolicyRunner(FallRecoveryEnv(cfg.env), cfg, log_dir=tmp_path / "b")
+    r2.load(ckpt)
+    assert r2.iteration == 2
+    r2.learn(2)
+    p2 = params(r2)
+    for k in p1:
+        torch.testing.assert_close(p1[k], p2[k], rtol=0, atol=0, msg=f"{k} differs after resume")
+    np.testing.assert_array_equal(r1.env.joint_q(), r2.env.joint_q())
+    # and the run really moved: not a trivially equal pair
+    r0 = OnPolicyRunner(FallRecoveryEnv(cfg.env), cfg)
+    assert any((p1[k] - v).abs().max() > 0 for k, v in params(r0).items())
+
+
+def test_checkpoint_errors(tmp_path, small_env):
+    cfg = small_train_cfg()
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    bad = tmp_path / "corrupt.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_checkpoint(bad)
+    runner = OnPolicyRunner(small_env, cfg)
+    path = runner.save(tmp_path / "model_0.pt")
+    other = small_train_cfg(variant="ppo")
+    with pytest.raises(CheckpointError, match="different setup"):
+        OnPolicyRunner(small_env, other).load(path)
+    data = torch.load(path, weights_only=True)  # loads without arbitrary pickle
+    data["version"] = 999
+    torch.save(data, tmp_path / "future.pt")
+    with pytest.raises(CheckpointError, match="version"):
+        load_checkpoint(tmp_path / "future.pt")
+
+
+@pytest.mark.parametrize("variant", ["afr", "afr_raw", "ppo"])
+def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    from afr_newton.export import export_policy, load_policy
+
+    cfg = small_train_cfg(variant=variant)
+    runner = OnPolicyRunner(small_env, cfg, log_dir=tmp_path)
+    before = params(runner)
+    rows = runner.learn(1)
+    assert np.isfinite(rows[0]["mean_reward"]) and rows[0]["total_steps"] == 8 * 8
+    assert any((params(runner)[k] - v).abs().max() > 0 for k, v in before.items())
+    if variant != "ppo":
+        assert rows[0]["estimator_rmse_kg"] > 0
+    ckpt = runner.save(tmp_path / "model_1.pt")
+    paths = export_policy(ckpt, tmp_path / "export")
+    names = sorted(p.name for p in paths)
+    assert names == ["policy.json", "policy.onnx", "policy.pt"]
+    ac, _ = load_policy(ckpt)
+    x = torch.randn(16, 5 * 42) * 2
+    ref = ac.act_inference(x).detach()
+    ts_actions, ts_masses = torch.jit.load(str(tmp_path / "export" / "policy.pt"))(x)
+    torch.testing.assert_close(ts_actions, ref, rtol=1e-5, atol=1e-5)
+    onnx_out = ort.InferenceSession(str(tmp_path / "export" / "policy.onnx")).run(None, {"obs_history": x.numpy()})
+    np.testing.assert_allclose(onnx_out[0], ref.numpy(), rtol=1e-4, atol=1e-4)
+    if variant != "ppo":
+        torch.testing.assert_close(ts_masses, ac.estimate_masses(x).detach(), rtol=1e-5, atol=1e-5)
+    spec = json.loads((tmp_path / "export" / "policy.json").read_text())
+    assert spec["joint_names"][0] == "FR_hip_joint" and len(spec["joint_names"]) == 12
+    assert spec["action"]["action_scale"] == 0.5 and spec["timing"]["control_dt"] == pytest.approx(0.02)
+    assert sum(part["size"] for part in spec["observation"]["layout"]) == 42
+    assert spec["history"]["length"] == 5 and "oldest first" in spec["history"]["frame_order"]
+
+
+def test_rsl_rl_ppo_runs_on_our_env(small_env):
+    pytest.importorskip("rsl_rl")
+    from rsl_rl.runners import OnPolicyRunner as RslRunner
+
+    from afr_newton.rsl_rl_env import make_vec_env, rsl_rl_train_cfg
+
+    venv = make_vec_env(small_env)
+    obs = venv.get_observations()
+    assert obs["policy"].shape == (8, 210) and obs["critic"].shape == (8, 265)
+    runner = RslRunner(venv, rsl_rl_train_cfg(num_steps_per_env=8, hidden=(64, 64)), log_dir=None, device="cpu")
+    before = {k: v.clone() for k, v in runner.alg.actor.state_dict().items()}
+    runner.learn(2)
+    after = runner.alg.actor.state_dict()
+    assert any((after[k] - v).abs().max() > 0 for k, v in before.items())
