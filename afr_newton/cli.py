@@ -61,25 +61,36 @@ def cmd_train(args) -> int:
         cfg.save_interval = args.save_interval
         name = args.run_name or f"{args.robot}_{args.variant}_{args.terrain.replace(',', '+')}_s{args.seed}"
         run_dir = Path(args.log_dir) / name
+    from . import distributed
+
+    dist_info = distributed.from_environment()
     device = args.device or _device_default()
-    cfg.env.device = "cuda:0" if device == "cuda" else device
+    if device.startswith("cuda"):
+        device = f"cuda:{dist_info.local_rank}" if dist_info.enabled else ("cuda:0" if device == "cuda" else device)
+    distributed.init(dist_info, device)
+    cfg.env.device = device
     cfg.validate()
-    env = FallRecoveryEnv(cfg.env)
-    runner = OnPolicyRunner(env, cfg, log_dir=run_dir)
+    env_cfg = dataclasses.replace(cfg.env, seed=cfg.env.seed + dist_info.rank)  # each rank its own worlds
+    env = FallRecoveryEnv(env_cfg)
+    runner = OnPolicyRunner(env, cfg, log_dir=run_dir, **distributed.hooks(dist_info))
     if resume_path is not None:
         runner.load(resume_path)
         print(f"resumed from {resume_path} at iteration {runner.iteration}")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
+    lead = dist_info.rank == 0
+    if lead:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
     remaining = max(cfg.iterations - runner.iteration, 0)
-    logger = TrainLogger(run_dir, total=cfg.iterations, start=runner.iteration, progress=not args.no_progress)
+    logger = TrainLogger(run_dir, total=cfg.iterations, start=runner.iteration, progress=not args.no_progress) if lead else None
     try:
         runner.learn(remaining, logger=logger)
     finally:
-        logger.close()
+        if logger is not None:
+            logger.close()
     if remaining == 0 and runner.iteration == 0:
         runner.save(run_dir / "model_0.pt")
-    print(f"run folder: {run_dir}  (TensorBoard: tensorboard --logdir {run_dir})")
+    if lead:
+        print(f"run folder: {run_dir}  (TensorBoard: tensorboard --logdir {run_dir})")
     del torch
     return 0
 
@@ -141,6 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--run-name", default="")
     t.add_argument("--resume", default=None, help="a run folder or a model_*.pt to continue from")
     t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--distributed", action="store_true",
+                   help="data-parallel over torchrun's processes (also implied when WORLD_SIZE > 1)")
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser("evaluate", aliases=["play"], help="success rate and recovery time per terrain (Table III)")

@@ -72,6 +72,16 @@ def adapt_learning_rate(lr: torch.Tensor, kl: torch.Tensor, desired_kl: float, *
     return torch.where(kl > 2.0 * desired_kl, lower, torch.where(kl < 0.5 * desired_kl, higher, lr))
 
 
+def normalize_advantages(adv: torch.Tensor, reduce_mean: ScalarReducer) -> torch.Tensor:
+    """(A - mean) / (std + eps) over the mini-batch; with ``reduce_mean`` averaging over processes, the
+    mean and std are those of the union of all processes' (equal-sized) mini-batches."""
+    mean = reduce_mean(adv.mean())
+    var = reduce_mean((adv - mean).square().mean())
+    n = adv.numel()
+    std = (var * n / max(n - 1, 1)).sqrt()
+    return (adv - mean) / (std + ADVANTAGE_EPS)
+
+
 class PPO:
     """PPO on an ``ActorCritic``; one Adam over all its parameters (estimator, height encoder, actor, critic)."""
 
@@ -144,8 +154,7 @@ class PPO:
                 if cfg.schedule == "adaptive":
                     self._set_learning_rate(adapt_learning_rate(self.learning_rate, kl, cfg.desired_kl))
 
-            adv = batch.advantages
-            adv = (adv - adv.mean()) / (adv.std() + ADVANTAGE_EPS)
+            adv = normalize_advantages(batch.advantages, self.reduce_scalar)
             terms = ppo_losses(new_log_prob, batch.log_probs, adv, values, batch.values, batch.returns, entropy,
                                cfg.clip_param, cfg.use_clipped_value_loss)
             loss = terms["surrogate"] + cfg.value_loss_coef * terms["value"] - cfg.entropy_coef * terms["entropy"]

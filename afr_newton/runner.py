@@ -52,8 +52,9 @@ class EpisodeStats:
         self.num_types = num_types
         self.device = device
         nt = len(REWARD_TERMS)
-        # [episodes, successes, recovery time sum, upright at end, steps, reward sum, term sums..., per type ...]
-        self.buf = torch.zeros(6 + nt + 2 * num_types, device=device, dtype=torch.float64)
+        # [episodes, successes, recovery time sum, upright at end, steps, reward sum, term sums..., per type ...,
+        #  level (g_z <= -0.9, tilt under ~25 deg) at end]
+        self.buf = torch.zeros(7 + nt + 2 * num_types, device=device, dtype=torch.float64)
 
     def clear(self):
         self.buf.zero_()
@@ -76,6 +77,7 @@ class EpisodeStats:
         o = 6 + nt
         b[o:o + self.num_types].index_add_(0, types, d)
         b[o + self.num_types:o + 2 * self.num_types].index_add_(0, types, succ)
+        b[-1] += ((g[:, 2] <= -0.9).to(torch.float64) * d).sum()
 
     def summary(self, type_names) -> dict[str, float]:
         nt = len(REWARD_TERMS)
@@ -86,6 +88,7 @@ class EpisodeStats:
             "success_rate": float(v[1] / eps),
             "recovery_time": float(v[2] / max(v[1], 1.0)),
             "upright_fraction": float(v[3] / eps),
+            "level_fraction": float(v[-1] / eps),
             "mean_reward": float(v[5] / max(v[4], 1.0)),
         }
         for k, name in enumerate(REWARD_TERMS):
@@ -115,6 +118,10 @@ class OnPolicyRunner:
         self.storage = RolloutStorage(env.num_envs, cfg.ppo.num_steps_per_env, env.num_obs * env.history_length,
                                       env.num_critic_obs, env.num_actions, self.device)
         self.stats = EpisodeStats(len(env.terrain.types), self.device)
+        if world_size > 1:
+            from .distributed import broadcast_module
+
+            broadcast_module(self.ac)  # every rank starts from rank 0's weights
         self.iteration = 0
         self.total_steps = 0
         self.history_log: list[dict] = []
@@ -166,22 +173,29 @@ class OnPolicyRunner:
                 logger.log(self.iteration, row)
             if on_iteration is not None:
                 on_iteration(self.iteration, row)
-            if self.log_dir is not None and self.rank == 0 and (self.iteration % every == 0 or self.iteration == end):
-                self.save(self.log_dir / f"model_{self.iteration}.pt")
+            if self.log_dir is not None and (self.iteration % every == 0 or self.iteration == end):
+                self.save(self.log_dir / f"model_{self.iteration}.pt")  # collective; rank 0 writes
         return self.history_log
 
     def _summarize(self, losses, steps, t0, t1) -> dict[str, float]:
         health = self.env.check_health(raise_on_overflow=True)
+        nt = len(self.env.terrain.types)
+        levels = self.env.info["levels"].to(torch.float64)
+        types = self.env.info["terrain_types"].long()
+        level_buf = torch.zeros(2 * nt, dtype=torch.float64, device=self.device)
+        level_buf[:nt].index_add_(0, types, levels)
+        level_buf[nt:].index_add_(0, types, torch.ones_like(levels))
+        if self.reduce_sum is not None:  # curriculum and episode statistics of all ranks
+            self.stats.buf.copy_(self.reduce_sum(self.stats.buf))
+            level_buf = self.reduce_sum(level_buf)
         row = self.stats.summary(self.env.terrain.types)
         t2 = time.perf_counter()
         row.update({k: float(v) for k, v in losses.items()})
-        levels = self.env.info["levels"].float()
-        types = self.env.info["terrain_types"].long()
-        row["mean_level"] = float(levels.mean())
+        lv = level_buf.cpu().numpy()
+        row["mean_level"] = float(lv[:nt].sum() / max(lv[nt:].sum(), 1.0))
         for k, name in enumerate(self.env.terrain.types):
-            sel = types == k
-            row[f"level/{name}"] = float(levels[sel].mean()) if bool(sel.any()) else 0.0
-        row["steps_per_s"] = steps / max(t2 - t0, 1e-9)
+            row[f"level/{name}"] = float(lv[k] / max(lv[nt + k], 1.0))
+        row["steps_per_s"] = steps * self.world_size / max(t2 - t0, 1e-9)
         row["collection_s"] = t1 - t0
         row["learning_s"] = t2 - t1
         row["total_steps"] = float(self.total_steps)
@@ -206,8 +220,18 @@ class OnPolicyRunner:
             "rng": rng,
         }
 
-    def save(self, path: str | Path) -> Path:
-        return save_checkpoint(path, self.state_dict())
+    def save(self, path: str | Path) -> Path | None:
+        """Write a checkpoint (atomically). With several ranks this is collective: every rank's env
+        state is gathered to rank 0, which alone writes."""
+        state = self.state_dict()
+        if self.world_size > 1:
+            from .distributed import gather_objects
+
+            shards = gather_objects(state.pop("env"), self.world_size, self.rank)
+            if self.rank != 0:
+                return None
+            state["env_shards"] = shards
+        return save_checkpoint(path, state)
 
     def load(self, path: str | Path, *, load_env: bool = True) -> None:
         data = load_checkpoint(path, map_location=self.device)
@@ -221,7 +245,14 @@ class OnPolicyRunner:
         self.iteration = int(data["iteration"])
         self.total_steps = int(data["total_steps"])
         if load_env:
-            self.env.load_state_dict(data["env"])
+            if "env_shards" in data:
+                shards = data["env_shards"]
+                if len(shards) != self.world_size:
+                    raise CheckpointError(f"{path} holds {len(shards)} ranks' env states; resume with "
+                                          f"--nproc-per-node {len(shards)} (now {self.world_size})")
+                self.env.load_state_dict(shards[self.rank])
+            else:
+                self.env.load_state_dict(data["env"])
         rng = data["rng"]
         torch.set_rng_state(rng["torch"].cpu())
         self.generator.set_state(rng["generator"].cpu() if self.device.type == "cpu" else rng["generator"])

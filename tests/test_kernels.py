@@ -311,3 +311,59 @@ def test_height_map_layout_is_17_by_11_at_10cm():
 def test_kernel_modules_name_kernels_with_suffix(kernel_module):
     names = [k for k, v in vars(kernel_module).items() if isinstance(v, wp.Kernel)]
     assert names and all(k.endswith("_kernel") for k in names)
+
+
+# ------------------------------------------------------------------------------------------------
+# curriculum and height map on a real stair tile
+# ------------------------------------------------------------------------------------------------
+
+
+def test_curriculum_kernel_matches_the_reference_rule():
+    import torch
+
+    from afr_newton.kernels import resets
+    from afr_newton.terrain import update_levels
+
+    n, L = 400, 6
+    levels = RNG.integers(0, L, n).astype(np.int32)
+    success = (RNG.random(n) > 0.5).astype(np.int32)
+    mask = (RNG.random(n) > 0.3).astype(np.int32)
+    lv = wp.array(levels, dtype=int, device=DEV)
+    wp.launch(resets.curriculum_kernel, dim=n,
+              inputs=[wp.array(mask, dtype=int, device=DEV), wp.array(success, dtype=int, device=DEV), 1, L, 7,
+                      wp.zeros(n, dtype=int, device=DEV), lv], device=DEV)
+    got = lv.numpy()
+    ref = update_levels(torch.as_tensor(levels), torch.as_tensor(success).bool(), torch.as_tensor(mask).bool(), L).numpy()
+    passed = (mask == 1) & (success == 1) & (levels == L - 1)
+    np.testing.assert_array_equal(got[~passed], ref[~passed])  # deterministic part: up, down, clamp, unchanged
+    assert np.all((got[passed] >= 0) & (got[passed] < L)) and len(np.unique(got[passed])) > 2  # random level
+    assert np.all(got[mask == 0] == levels[mask == 0])
+
+
+def test_height_map_on_a_stair_tile_matches_the_exact_geometry():
+    from afr_newton.config import TerrainCfg
+    from afr_newton.terrain import TerrainGrid
+
+    grid = TerrainGrid.build(TerrainCfg(types=("stairs",), num_levels=3, seed=2))
+    tm = grid.mesh()
+    mesh = wp.Mesh(points=wp.array(np.asarray(tm.vertices, np.float32), dtype=wp.vec3, device=DEV),
+                   indices=wp.array(np.asarray(tm.faces, np.int32).ravel(), dtype=wp.int32, device=DEV))
+    n = 6
+    centres = grid.origins[:, 0, :2]
+    xy = centres[RNG.integers(0, 3, n)] + RNG.uniform(-1.2, 1.2, (n, 2))
+    base = np.concatenate([xy, np.full((n, 1), 1.0)], 1).astype(np.float32)
+    yaw = RNG.uniform(-math.pi, math.pi, n).astype(np.float32)
+    pts = height_map.height_map_points()
+    heights = wp.zeros((n, 187), dtype=float, device=DEV)
+    wp.launch(height_map.height_map_kernel, dim=(n, 187),
+              inputs=[mesh.id, 1, wpa(base, wp.vec3), wpa(yaw), wpa(pts, wp.vec2), 1.0, 5.0, 1.0,
+                      wp.zeros(n, dtype=int, device=DEV), 0, heights], device=DEV)
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    wx = base[:, :1] + c * pts[None, :, 0] - s * pts[None, :, 1]
+    wy = base[:, 1:2] + s * pts[None, :, 0] + c * pts[None, :, 1]
+    ref = grid.surface_height(np.stack([wx, wy], -1).reshape(-1, 2), z_top=2.0).reshape(n, 187) - base[:, 2:3]
+    got = heights.numpy()
+    # exact except within a hair of a riser, where float32 rays may land on either side
+    close = np.abs(got - ref) < 1e-3
+    assert close.mean() > 0.99, close.mean()
+    assert len(np.unique(np.round(ref, 3))) > 3  # the map really sees several steps

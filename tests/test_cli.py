@@ -1,0 +1,39 @@
+"""The command line as a user runs it: terrain export, train + resume, evaluate, bad input."""
+
+import csv
+import json
+
+from afr_newton.cli import main
+
+
+def test_terrain_export(tmp_path):
+    assert main(["terrain", "--out", str(tmp_path), "--terrain", "stairs,air_beams", "--levels", "2"]) == 0
+    for name in ("terrain.obj", "terrain.ply", "overview.png"):
+        assert (tmp_path / name).stat().st_size > 100
+
+
+def test_train_resume_evaluate(tmp_path, capsys):
+    args = ["train", "--device", "cpu", "--terrain", "flat", "--num-envs", "4", "--steps-per-env", "4",
+            "--save-interval", "1", "--log-dir", str(tmp_path), "--run-name", "r", "--no-progress"]
+    assert main(args + ["--iterations", "2"]) == 0
+    run = tmp_path / "r"
+    assert (run / "model_2.pt").exists() and (run / "config.json").exists()
+    assert main(["train", "--resume", str(run), "--iterations", "3", "--no-progress"]) == 0
+    assert "resumed from" in capsys.readouterr().out and (run / "model_3.pt").exists()
+    rows = list(csv.DictReader(open(run / "progress.csv")))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    assert {"success_rate", "recovery_time", "mean_level", "estimator_rmse_kg", "reward/target_posture"} <= rows[0].keys()
+    out = tmp_path / "eval"
+    assert main(["evaluate", str(run / "model_3.pt"), "--terrain", "flat", "--episodes", "2", "--device", "cpu",
+                 "--out", str(out)]) == 0
+    result = json.loads((out / "evaluation.json").read_text())
+    assert result["rows"][0]["terrain"] == "flat" and result["rows"][0]["episodes"] == 2
+    assert (out / "torques.csv").exists()
+
+
+def test_bad_input_is_a_clear_error(tmp_path, capsys):
+    assert main(["train", "--device", "cpu", "--robot", "rover", "--num-envs", "2", "--iterations", "1",
+                 "--log-dir", str(tmp_path), "--no-progress"]) == 2
+    assert "rover" in capsys.readouterr().err
+    assert main(["evaluate", str(tmp_path / "nope.pt"), "--device", "cpu"]) == 2
+    assert "does not exist" in capsys.readouterr().err

@@ -1,0 +1,101 @@
+"""Data-parallel PPO over 2 gloo processes equals one process trained on the union of their batches."""
+
+import os
+import socket
+
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+from afr_newton.config import NetworkCfg, PPOCfg
+from afr_newton.networks import ActorCritic
+from afr_newton.ppo import PPO
+from afr_newton.storage import RolloutStorage
+
+N, T, H = 6, 5, 5
+
+
+def network() -> ActorCritic:
+    torch.manual_seed(0)
+    cfg = NetworkCfg(actor_hidden=(32, 32), critic_hidden=(32, 32), estimator_hidden=(32,), height_encoder_hidden=(32,))
+    return ActorCritic(cfg, mass_low=[2.0, 0.3, 0.4, 0.1], mass_high=[30.0, 0.7, 4.0, 0.8])
+
+
+def batch(rank: int) -> dict:
+    g = torch.Generator().manual_seed(100 + rank)
+    r = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
+    critic = r(T, N, 265)
+    critic[..., 42:46] = torch.tensor([10.0, 0.5, 2.0, 0.4]) + 0.1 * r(T, N, 4)
+    return {"obs": r(T, N, H * 42), "critic": critic, "actions": r(T, N, 12), "rewards": r(T, N),
+            "dones": (torch.rand(T, N, generator=g) < 0.2).float(), "last": r(N, 265)}
+
+
+def fill(ac, data: dict, n: int) -> RolloutStorage:
+    st = RolloutStorage(n, T, H * 42, 265, 12)
+    with torch.no_grad():
+        for t in range(T):
+            dist_t = ac.distribution(data["obs"][t])
+            st.add(obs=data["obs"][t], critic=data["critic"][t], actions=data["actions"][t], rewards=data["rewards"][t],
+                   dones=data["dones"][t], values=ac.evaluate(data["critic"][t]),
+                   log_probs=dist_t.log_prob(data["actions"][t]).sum(-1), mu=dist_t.mean, sigma=dist_t.stddev)
+    return st
+
+
+def train(data: dict, n: int, hooks: dict) -> dict:
+    ac = network()
+    ac.update_normalization(data["obs"].flatten(0, 1), data["critic"].flatten(0, 1), reduce_fn=hooks.get("reduce_sum"))
+    alg = PPO(ac, PPOCfg(num_mini_batches=1, num_learning_epochs=3), "cpu",
+              reduce_gradients=hooks.get("reduce_gradients"), reduce_scalar=hooks.get("reduce_scalar"),
+              generator=torch.Generator().manual_seed(0))
+    st = fill(ac, data, n)
+    alg.compute_returns(st, data["last"])
+    alg.update(st)
+    return {k: v.detach().clone() for k, v in ac.state_dict().items()}
+
+
+def _worker(rank: int, port: int, out_dir: str) -> None:
+    from afr_newton.distributed import DistInfo, hooks
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    dist.init_process_group("gloo", rank=rank, world_size=2)
+    try:
+        result = train(batch(rank), N, hooks(DistInfo(rank=rank, world_size=2)))
+        torch.save(result, os.path.join(out_dir, f"rank{rank}.pt"))
+    finally:
+        dist.destroy_process_group()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_ranks_match_one_process_on_the_union(tmp_path):
+    mp.spawn(_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
+    r0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    r1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    b0, b1 = batch(0), batch(1)
+    union = {k: torch.cat([b0[k], b1[k]], dim=1 if k != "last" else 0) for k in b0}
+    ref = train(union, 2 * N, {})
+    alone = train(b0, N, {})
+    init = network().state_dict()
+    for k in ref:
+        torch.testing.assert_close(r0[k], r1[k], rtol=0, atol=0, msg=f"ranks disagree on {k}")
+        if not ref[k].is_floating_point() or torch.equal(ref[k], init[k]) and "normalizer" not in k:
+            continue
+        # Adam divides by sqrt(v): entries with near-zero gradients amplify float rounding, so compare the
+        # change each tensor made, as a whole, against the change a run on rank 0's data alone makes.
+        step = (ref[k] - init[k]).double()
+        err = (r0[k] - ref[k]).double().norm() / step.norm().clamp(min=1e-12)
+        err_alone = (alone[k] - ref[k]).double().norm() / step.norm().clamp(min=1e-12)
+        assert err < 0.05, f"{k}: distributed update is {err:.3f} (relative) away from the union run"
+        assert err_alone > 5 * err, f"{k}: one rank's data alone is as close ({err_alone:.3f}); the test could not fail"
+
+
+@pytest.mark.parametrize("world", [1])
+def test_hooks_are_empty_for_one_process(world):
+    from afr_newton.distributed import DistInfo, hooks
+
+    assert hooks(DistInfo(world_size=world)) == {}
