@@ -3,6 +3,7 @@
     afr-newton train --robot go1 --terrain all --variant afr --num-envs 4096 --iterations 1500 --device cuda
     afr-newton train --resume runs/go1_afr_all_s0            # continue where it stopped
     afr-newton evaluate runs/.../model_1500.pt --terrain all --episodes 50
+    afr-newton view runs/.../model_1500.pt --terrain stairs      # viser viewer on http://127.0.0.1:8080
     afr-newton export runs/.../model_1500.pt --out exported/
     afr-newton terrain --out terrain_out/
 """
@@ -117,6 +118,18 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    from .viewer import view
+
+    device = args.device or _device_default()
+    print(f"viewer on http://{args.host}:{args.port}")
+    n = view(args.checkpoint, terrain=_terrain_types(args.terrain), num_envs=args.num_envs, robot=args.robot,
+             device="cuda:0" if device == "cuda" else device, host=args.host, port=args.port, steps=args.steps,
+             record=args.record, realtime=not args.fast)
+    print(f"showed {n} steps")
+    return 0
+
+
 def cmd_terrain(args) -> int:
     from .config import TerrainCfg
     from .terrain import TerrainGrid, export_grid, overview_png
@@ -166,6 +179,19 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=1000)
     e.add_argument("--out", default=None, help="folder for the JSON table and plots")
     e.set_defaults(func=cmd_evaluate)
+
+    v = sub.add_parser("view", help="watch the policy recover in a viser web viewer")
+    v.add_argument("checkpoint")
+    v.add_argument("--terrain", default="all")
+    v.add_argument("--num-envs", type=int, default=16)
+    v.add_argument("--robot", default=None)
+    v.add_argument("--device", default=None)
+    v.add_argument("--host", default="127.0.0.1", help="bind address (default local only)")
+    v.add_argument("--port", type=int, default=8080)
+    v.add_argument("--steps", type=int, default=None, help="stop after this many policy steps")
+    v.add_argument("--record", default=None, help="save a .viser recording")
+    v.add_argument("--fast", action="store_true", help="do not slow down to real time")
+    v.set_defaults(func=cmd_view)
 
     x = sub.add_parser("export", help="TorchScript + ONNX + JSON deployment spec")
     x.add_argument("checkpoint")

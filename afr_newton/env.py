@@ -373,11 +373,7 @@ class FallRecoveryEnv:
             int(cfg.spawn_upright), self.q_stand, self.state_0.joint_q, self.state_0.joint_qd, self.spawn_z,
         ])
         newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.world_mask)
-        self._launch(resets.clearance_kernel, (n, sc.shapes_per_world), [
-            mask, self.mesh_id, self.has_mesh, sc.first_robot_shape, sc.shapes_per_world, m.shape_body,
-            m.shape_type, m.shape_scale, m.shape_transform, m.shape_collision_radius, self.state_0.body_q,
-            self.clearance,
-        ])
+        self._clearance(mask)
         self._launch(resets.drop_to_terrain_kernel, n, [
             mask, seed, self.episode_index, r.max_drop, sc.coord_stride, self.clearance, self.state_0.joint_q,
         ])
@@ -389,6 +385,15 @@ class FallRecoveryEnv:
         ])
         # contact readings of the previous episode are stale for a reset world
         self._launch(_zero_masked_contacts_kernel, n, [mask, self.foot_force, self.foot_contact, self.trunk_contact])
+
+    def _clearance(self, mask: wp.array) -> None:
+        """Lowest robot-terrain gap per masked world into ``self.clearance`` (which must start large)."""
+        sc, m = self.scene, self.scene.model
+        self._launch(resets.clearance_kernel, (self.num_envs, sc.shapes_per_world), [
+            mask, self.mesh_id, self.has_mesh, sc.first_robot_shape, sc.shapes_per_world, m.shape_body,
+            m.shape_type, m.shape_scale, m.shape_transform, m.shape_collision_radius, self.state_0.body_q,
+            self.clearance,
+        ])
 
     def _step_device(self) -> None:
         """Everything of one policy step, on the device, with no host synchronisation (graph-capturable)."""
@@ -546,14 +551,9 @@ class FallRecoveryEnv:
 
     def lowest_clearance(self) -> np.ndarray:
         """Per world, the smallest gap [m] between a robot collision shape and the terrain below it."""
-        sc, m = self.scene, self.scene.model
         with wp.ScopedDevice(self.device):
             self.clearance.fill_(1.0e6)
-            self._launch(resets.clearance_kernel, (self.num_envs, sc.shapes_per_world), [
-                self.all_mask, self.mesh_id, self.has_mesh, sc.first_robot_shape, sc.shapes_per_world, m.shape_body,
-                m.shape_type, m.shape_scale, m.shape_transform, m.shape_collision_radius, self.state_0.body_q,
-                self.clearance,
-            ])
+            self._clearance(self.all_mask)
             out = self.clearance.numpy().copy()
             self.clearance.fill_(1.0e6)
         return out

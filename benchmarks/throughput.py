@@ -51,7 +51,17 @@ def sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int) -> dict:
+def time_env(env, actions, device) -> float:
+    env.reset()
+    sync(device)
+    t0 = time.perf_counter()
+    for a in actions:
+        env.step(a)
+    sync(device)
+    return time.perf_counter() - t0
+
+
+def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, ablate_notify: bool = False) -> dict:
     cfg = TrainCfg()
     cfg.env.num_envs = n
     cfg.env.device = device
@@ -65,13 +75,7 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int) -
     for k in range(3):
         env.step(actions[k])
     sync(device)
-    env.reset()
-    sync(device)
-    t0 = time.perf_counter()
-    for a in actions:
-        env.step(a)
-    sync(device)
-    env_s = time.perf_counter() - t0
+    env_s = time_env(env, actions, device)
     mem_env = used_memory_gb(device)
     health = env.check_health(raise_on_overflow=False)
 
@@ -98,6 +102,19 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int) -
     sync(device)
     phys_s = time.perf_counter() - t0
 
+    no_notify_s = float("nan")
+    if ablate_notify:  # profile aid: the env step without re-deriving MuJoCo's mass-dependent constants
+        notify = env.scene.solver.notify_model_changed
+        env.scene.solver.notify_model_changed = lambda flags: None
+        env._graph = None
+        for k in range(2):
+            env.step(actions[k])
+        no_notify_s = time_env(env, actions, device)
+        env.scene.solver.notify_model_changed = notify
+        env._graph = None
+        for k in range(2):
+            env.step(actions[k])
+
     # (c) end-to-end training
     env.reset()
     runner = OnPolicyRunner(env, cfg)
@@ -115,6 +132,7 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int) -
         "physics_env_steps_per_s": n * steps / phys_s,
         "physics_substeps_per_s": n * steps * cfg.env.decimation / phys_s,
         "env_steps_per_s": n * steps / env_s,
+        "env_steps_per_s_without_notify": n * steps / no_notify_s,
         "train_env_steps_per_s": train_steps / train_s,
         "mem_env_gb": mem_env, "mem_peak_gb": mem_peak,
         "contact_overflow_substeps": health["contact_overflow_substeps"],
@@ -148,12 +166,13 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--train-iters", type=int, default=3)
     p.add_argument("--out", default=None, help="JSON file for the rows")
+    p.add_argument("--ablate-notify", action="store_true", help="also time the env step without notify_model_changed")
     args = p.parse_args()
     card = card_name(args.device)
     rows = []
     for terrain in args.terrain:
         for n in args.num_envs:
-            r = bench_one(terrain, n, args.device, args.steps, args.train_iters)
+            r = bench_one(terrain, n, args.device, args.steps, args.train_iters, args.ablate_notify)
             rows.append(r)
             print(json.dumps(r), flush=True)
     print(table(rows, card))
