@@ -29,6 +29,16 @@ def test_train_resume_evaluate(tmp_path, capsys):
     result = json.loads((out / "evaluation.json").read_text())
     assert result["rows"][0]["terrain"] == "flat" and result["rows"][0]["episodes"] == 2
     assert (out / "torques.csv").exists()
+    # the viser viewer, bound to localhost, recording its playback
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    rec = tmp_path / "play.viser"
+    assert main(["view", str(run / "model_3.pt"), "--terrain", "flat", "--num-envs", "2", "--steps", "3", "--fast",
+                 "--device", "cpu", "--port", str(port), "--record", str(rec)]) == 0
+    assert "showed 3 steps" in capsys.readouterr().out and rec.stat().st_size > 1000
 
 
 def test_bad_input_is_a_clear_error(tmp_path, capsys):

@@ -364,7 +364,9 @@ def test_gradient_and_scalar_hooks_are_called():
     fill_random_rollout(storage, ac, torch.Generator().manual_seed(1))
     learner.compute_returns(storage, random_inputs(8)[1])
     learner.update(storage)
-    assert calls == {"grad": 6, "scalar": 6}
+    # per mini-batch step: one gradient reduction; three scalar means (the KL, and the advantages' mean
+    # and variance, normalised over the union of all processes' mini-batches)
+    assert calls == {"grad": 6, "scalar": 18}
 
 
 # ---------------------------------------------------------------------------------------------------
