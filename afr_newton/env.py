@@ -27,7 +27,9 @@ Spec (the paper's Method and Experiments sections; issue 2's readings):
 (overwritten by the next step: copy what you keep). ``info`` holds ``obs_history``, ``time_outs``
 (1.0 where the episode ended by time-out or success: both bootstrap), ``successes``, ``recovery_time``
 [s] (valid where successes), ``reward_terms`` (N, 13), ``episode_sums`` (N, 13; valid where done),
-``terminal_critic_state`` (the critic state before the reset, for bootstrapping), ``levels``,
+``terminal_critic_state`` (the critic state before the reset, for bootstrapping), ``terminal_gravity``
+and ``terminal_base_height`` (how an episode that ended this step ended; ``gravity`` and ``base_height``
+already show the reset world's new start), ``levels``,
 ``terrain_types``, ``torques`` (N, 12) and the device-side counters ``nonfinite_worlds``,
 ``nonfinite_actions`` and ``contact_overflows``; ``check_health()`` reads those once per rollout.
 """
@@ -193,6 +195,8 @@ class FallRecoveryEnv:
         self.heights = z(n, HEIGHT_DIM)
         self.critic = z(n, CRITIC_DIM)
         self.terminal_critic = z(n, CRITIC_DIM)
+        self.terminal_gravity = z(n, dtype=wp.vec3)  # g_b and base height at the end of the step, before resets
+        self.terminal_base_height = z(n)
         self.height_points = wp.array(height_map.height_map_points(), dtype=wp.vec2, device=dev)
         # rewards / terminations
         self.terms = z(n, len(REWARD_TERMS))
@@ -273,6 +277,8 @@ class FallRecoveryEnv:
             "masses": t(self.masses),
             "base_height": t(self.base_height),
             "gravity": t(self.gravity_b),
+            "terminal_gravity": t(self.terminal_gravity),
+            "terminal_base_height": t(self.terminal_base_height),
             "counters": t(self.counters),
             "nonfinite_actions": t(self.nonfinite_actions),
             "episode_step": t(self.episode_step),
@@ -423,6 +429,8 @@ class FallRecoveryEnv:
         ])
         self._launch(_record_episode_kernel, (n, len(REWARD_TERMS)), [self.done, self.episode_sums, self.final_sums])
         wp.copy(self.terminal_critic, self.critic)
+        wp.copy(self.terminal_gravity, self.gravity_b)
+        wp.copy(self.terminal_base_height, self.base_height)
         self._launch(_masks_kernel, n, [self.done, self.nonfinite, self.world_mask, self.counters[2:3]])
         self._reset_worlds(self.done)
         self._gather()

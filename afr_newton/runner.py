@@ -63,7 +63,7 @@ class EpisodeStats:
         nt = len(REWARD_TERMS)
         d = dones.to(torch.float64)
         succ = info["successes"].to(torch.float64) * d
-        g = info["gravity"]
+        g = info["terminal_gravity"]  # the pose the episode ended in, not the new start
         upright = ((g[:, 2] + 1.0).abs() < upright_eps).to(torch.float64) * d
         b = self.buf
         b[0] += d.sum()

@@ -259,3 +259,20 @@ def test_env_cfg_defaults_match_the_paper():
     cfg = EnvCfg()
     assert cfg.episode_length == 350 and cfg.success.hold_steps == 100
     assert math.isclose(cfg.policy_dt, 0.02) and cfg.history_length == 5
+
+
+def test_episode_end_is_reported_before_the_reset():
+    """At a done step the returned obs already belong to the new (supine) episode; how the old one ended
+    is in the terminal fields."""
+    env = FallRecoveryEnv(flat_cfg(2, episode_length=3))
+    env.set_pose([0, 1], base_pos=[[0, 0, 0.34]] * 2, base_quat=[[0, 0, 0, 1]] * 2, joint_pos=[env.spec.q_stand] * 2)
+    stand = env.actions_for_pose(env.spec.q_stand)
+    for _ in range(2):
+        _, _, _, done, _ = env.step(stand)
+        assert not done.any()
+    obs, _, _, done, info = env.step(stand)
+    assert done.all() and info["time_outs"].all() and not info["successes"].any()
+    assert torch.all(info["terminal_gravity"][:, 2] < -0.9)  # ended standing
+    assert torch.all(info["terminal_critic_state"][:, 5] < -0.9)
+    assert torch.all(obs[:, 5] > 0.8)  # the new episode starts supine
+    assert torch.all(info["terminal_base_height"] > 0.2) and torch.all(info["base_height"] < 0.2)
