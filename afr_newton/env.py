@@ -80,9 +80,12 @@ def _masks_kernel(
     nonfinite: wp.array[int],
     world_mask: wp.array[wp.bool],
     nonfinite_count: wp.array[int],
+    any_done: wp.array[int],
 ):
     w = wp.tid()
     world_mask[w] = done[w] != 0
+    if done[w] != 0:
+        any_done[0] = 1
     if nonfinite[w] != 0:
         wp.atomic_add(nonfinite_count, 0, 1)
 
@@ -213,6 +216,7 @@ class FallRecoveryEnv:
         self.recovery_time = z(n)
         self.episode_index = z(n, dtype=int)
         self.world_mask = wp.zeros(n + 1, dtype=wp.bool, device=dev)
+        self.any_done = wp.zeros(1, dtype=int, device=dev)
         self.clearance = wp.full(n, 1.0e6, dtype=float, device=dev)
         self.spawn_z = z(n)
         # randomization
@@ -264,6 +268,7 @@ class FallRecoveryEnv:
         self.done_t = t(self.done)
         self.success_t = t(self.success)
         self.time_out_t = t(self.time_out)
+        self.valid_t = t(self.valid)
         self.actions_in_t = t(self.actions_in)
         self.info = {
             "obs_history": self.history_t,
@@ -356,7 +361,7 @@ class FallRecoveryEnv:
         n, m = self.num_envs, sc.model
         seed = int(cfg.seed)
         self._launch(resets.curriculum_kernel, n, [
-            mask, self.success, int(cfg.terrain.curriculum and curriculum), self.terrain.num_levels, seed, self.episode_index, self.levels,
+            mask, self.success, self.valid, int(cfg.terrain.curriculum and curriculum), self.terrain.num_levels, seed, self.episode_index, self.levels,
         ])
         self._launch(randomization.sample_randomization_kernel, n, [
             mask, seed, self.episode_index, self.ranges, self.nominal_masses,
@@ -391,6 +396,9 @@ class FallRecoveryEnv:
         ])
         # contact readings of the previous episode are stale for a reset world
         self._launch(_zero_masked_contacts_kernel, n, [mask, self.foot_force, self.foot_contact, self.trunk_contact])
+
+    def _reset_done_worlds(self) -> None:
+        self._reset_worlds(self.done)
 
     def _clearance(self, mask: wp.array) -> None:
         """Lowest robot-terrain gap per masked world into ``self.clearance`` (which must start large)."""
@@ -431,8 +439,11 @@ class FallRecoveryEnv:
         wp.copy(self.terminal_critic, self.critic)
         wp.copy(self.terminal_gravity, self.gravity_b)
         wp.copy(self.terminal_base_height, self.base_height)
-        self._launch(_masks_kernel, n, [self.done, self.nonfinite, self.world_mask, self.counters[2:3]])
-        self._reset_worlds(self.done)
+        self.any_done.zero_()
+        self._launch(_masks_kernel, n, [self.done, self.nonfinite, self.world_mask, self.counters[2:3], self.any_done])
+        # The reset path (curriculum, randomization, MuJoCo's mass-dependent constants, new poses) only runs
+        # on steps where some world is done: a conditional node inside the CUDA graph.
+        wp.capture_if(self.any_done, on_true=self._reset_done_worlds)
         self._gather()
         self._observe(self.done, 1)
         self._launch(observations.history_kernel, (n, OBS_DIM), [self.obs, self.done, self.history])
@@ -446,6 +457,7 @@ class FallRecoveryEnv:
         with wp.ScopedDevice(self.device):
             n = self.num_envs
             self.success.zero_()
+            self.valid.fill_(1)
             self.world_mask.fill_(True)
             self._reset_worlds(self.all_mask, curriculum=False)
             self.world_mask.zero_()
@@ -482,9 +494,9 @@ class FallRecoveryEnv:
                 wp.get_stream().wait_stream(torch_stream)
             else:
                 self.actions_in_t.copy_(actions)
-            if self._use_graph:
-                if self._graph is None:
-                    self._capture()
+            if self._use_graph and self._graph is None:
+                self._capture()  # its warm-up is this call's step
+            elif self._use_graph:
                 wp.capture_launch(self._graph)
             else:
                 self._step_device()
@@ -493,12 +505,14 @@ class FallRecoveryEnv:
         info = dict(self.info)
         info["time_outs"] = (self.done_t != 0) & ((self.time_out_t != 0) | (self.success_t != 0))
         info["successes"] = self.success_t != 0
+        info["nonfinite"] = self.valid_t == 0
         return self.obs_t, self.critic_t, self.reward_t, self.done_t != 0, info
 
     def _capture(self) -> None:
-        """Warm up (compiles kernels, lets the solver allocate), then record the step as a CUDA graph.
-        The warm-up step is a real step of the episode."""
+        """Take one real step without a graph (compiles kernels, lets the solver allocate), then record
+        the step as a CUDA graph for the next calls."""
         self._step_device()
+        snapshot = self.state_dict()  # recording a graph launches nothing, but keep the env exactly as it is
         try:
             with wp.ScopedCapture(device=self.device) as capture:
                 self._step_device()
@@ -506,6 +520,7 @@ class FallRecoveryEnv:
         except Exception as exc:  # pragma: no cover - depends on the device
             warnings.warn(f"CUDA graph capture failed ({exc}); stepping without a graph", stacklevel=2)
             self._use_graph = False
+            self.load_state_dict(snapshot)
 
     def check_health(self, *, raise_on_overflow: bool = True) -> dict:
         """Read the device counters once (one host sync) and raise on contact-buffer overflow."""
@@ -552,6 +567,8 @@ class FallRecoveryEnv:
                 self.episode_sums, self.episode_index,
             ])
             self.world_mask.zero_()
+            self._launch(_zero_masked_contacts_kernel, self.num_envs, [mask, self.foot_force, self.foot_contact,
+                                                                        self.trunk_contact])
             self._gather()
             self._observe(mask, 1)
             self._launch(observations.history_kernel, (self.num_envs, OBS_DIM), [self.obs, mask, self.history])

@@ -61,7 +61,7 @@ class EpisodeStats:
 
     def add_step(self, rewards, dones, info, upright_eps: float):
         nt = len(REWARD_TERMS)
-        d = dones.to(torch.float64)
+        d = (dones & ~info["nonfinite"]).to(torch.float64)  # non-finite resets are not episodes
         succ = info["successes"].to(torch.float64) * d
         g = info["terminal_gravity"]  # the pose the episode ended in, not the new start
         upright = ((g[:, 2] + 1.0).abs() < upright_eps).to(torch.float64) * d
@@ -109,7 +109,7 @@ class OnPolicyRunner:
         self.rank, self.world_size = rank, world_size
         self.reduce_sum = reduce_sum
         self.log_dir = Path(log_dir) if log_dir is not None else None
-        torch.manual_seed(cfg.env.seed)
+        torch.manual_seed(cfg.env.seed + rank)  # each rank explores with its own action noise
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(cfg.env.seed + 17)
         self.ac = build_actor_critic(cfg, env, self.device)
@@ -124,6 +124,7 @@ class OnPolicyRunner:
             broadcast_module(self.ac)  # every rank starts from rank 0's weights
         self.iteration = 0
         self.total_steps = 0
+        self._nonfinite_seen = 0
         self.history_log: list[dict] = []
 
     # ----------------------------------------------------------------------------------------------
@@ -138,7 +139,9 @@ class OnPolicyRunner:
                 obs_hist_in, critic_in = hist.clone(), critic.clone()
                 _, critic_next, rewards, dones, info = env.step(sample.actions)
                 hist = info["obs_history"]
-                bootstrap = info["time_outs"].to(torch.float32)
+                # time-outs and successes bootstrap from the terminal state; a world reset for non-finite
+                # physics bootstraps from its last good state instead of being taught a false terminal
+                bootstrap = (info["time_outs"] | info["nonfinite"]).to(torch.float32)
                 bootstrap_values = torch.where(info["time_outs"], ac.evaluate(info["terminal_critic_state"]), values)
                 st.add(obs=obs_hist_in, critic=critic_in, actions=sample.actions, rewards=rewards, dones=dones,
                        values=values, log_probs=sample.log_prob, mu=sample.mean, sigma=sample.std,
@@ -156,6 +159,8 @@ class OnPolicyRunner:
             t0 = time.perf_counter()
             self.stats.clear()
             self.rollout()
+            # read the device counters once per rollout, before learning from it: an overflow raises here
+            health = self.env.check_health(raise_on_overflow=True)
             t1 = time.perf_counter()
             losses = self.alg.update(self.storage)
             losses["action_std"] = self.storage.sigma.mean()
@@ -167,7 +172,7 @@ class OnPolicyRunner:
             self.iteration += 1
             steps = self.env.num_envs * self.cfg.ppo.num_steps_per_env
             self.total_steps += steps * self.world_size
-            row = self._summarize(losses, steps, t0, t1)
+            row = self._summarize(losses, health, steps, t0, t1)
             self.history_log.append(row)
             if logger is not None:
                 logger.log(self.iteration, row)
@@ -177,8 +182,7 @@ class OnPolicyRunner:
                 self.save(self.log_dir / f"model_{self.iteration}.pt")  # collective; rank 0 writes
         return self.history_log
 
-    def _summarize(self, losses, steps, t0, t1) -> dict[str, float]:
-        health = self.env.check_health(raise_on_overflow=True)
+    def _summarize(self, losses, health, steps, t0, t1) -> dict[str, float]:
         nt = len(self.env.terrain.types)
         levels = self.env.info["levels"].to(torch.float64)
         types = self.env.info["terrain_types"].long()
@@ -199,7 +203,8 @@ class OnPolicyRunner:
         row["collection_s"] = t1 - t0
         row["learning_s"] = t2 - t1
         row["total_steps"] = float(self.total_steps)
-        row["nonfinite_worlds"] = float(health["nonfinite_worlds"])
+        row["nonfinite_worlds"] = float(health["nonfinite_worlds"] - self._nonfinite_seen)  # this iteration
+        self._nonfinite_seen = health["nonfinite_worlds"]
         return row
 
     # ----------------------------------------------------------------------------------------------
@@ -255,7 +260,7 @@ class OnPolicyRunner:
                 self.env.load_state_dict(data["env"])
         rng = data["rng"]
         torch.set_rng_state(rng["torch"].cpu())
-        self.generator.set_state(rng["generator"].cpu() if self.device.type == "cpu" else rng["generator"])
+        self.generator.set_state(rng["generator"].cpu())  # torch wants RNG states as CPU byte tensors
         if "cuda" in rng and self.device.type == "cuda":
             torch.cuda.set_rng_state(rng["cuda"].cpu(), self.device)
 

@@ -328,16 +328,19 @@ def test_curriculum_kernel_matches_the_reference_rule():
     levels = RNG.integers(0, L, n).astype(np.int32)
     success = (RNG.random(n) > 0.5).astype(np.int32)
     mask = (RNG.random(n) > 0.3).astype(np.int32)
+    valid = (RNG.random(n) > 0.1).astype(np.int32)
     lv = wp.array(levels, dtype=int, device=DEV)
     wp.launch(resets.curriculum_kernel, dim=n,
-              inputs=[wp.array(mask, dtype=int, device=DEV), wp.array(success, dtype=int, device=DEV), 1, L, 7,
+              inputs=[wp.array(mask, dtype=int, device=DEV), wp.array(success, dtype=int, device=DEV),
+                      wp.array(valid, dtype=int, device=DEV), 1, L, 7,
                       wp.zeros(n, dtype=int, device=DEV), lv], device=DEV)
     got = lv.numpy()
-    ref = update_levels(torch.as_tensor(levels), torch.as_tensor(success).bool(), torch.as_tensor(mask).bool(), L).numpy()
-    passed = (mask == 1) & (success == 1) & (levels == L - 1)
+    counted = (mask == 1) & (valid == 1)  # a non-finite reset keeps its level
+    ref = update_levels(torch.as_tensor(levels), torch.as_tensor(success).bool(), torch.as_tensor(counted), L).numpy()
+    passed = counted & (success == 1) & (levels == L - 1)
     np.testing.assert_array_equal(got[~passed], ref[~passed])  # deterministic part: up, down, clamp, unchanged
     assert np.all((got[passed] >= 0) & (got[passed] < L)) and len(np.unique(got[passed])) > 2  # random level
-    assert np.all(got[mask == 0] == levels[mask == 0])
+    assert np.all(got[~counted] == levels[~counted])
 
 
 def test_height_map_on_a_stair_tile_matches_the_exact_geometry():

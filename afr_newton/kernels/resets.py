@@ -14,6 +14,7 @@ GEO_BOX = wp.constant(7)
 def curriculum_kernel(
     mask: wp.array[int],
     success: wp.array[int],
+    valid: wp.array[int],
     enabled: int,
     num_levels: int,
     seed: int,
@@ -22,9 +23,10 @@ def curriculum_kernel(
     levels: wp.array[int],
 ):
     """Success moves a world one level harder, failure one easier (not below 0); a world that clears
-    the top level goes to a uniformly random level (Curriculum section; legged_gym's rule)."""
+    the top level goes to a uniformly random level (Curriculum section; legged_gym's rule). A world reset
+    for non-finite physics (``valid == 0``) keeps its level: its episode says nothing about the policy."""
     w = wp.tid()
-    if mask[w] == 0 or enabled == 0:
+    if mask[w] == 0 or enabled == 0 or valid[w] == 0:
         return
     lvl = levels[w]
     if success[w] != 0:
