@@ -52,9 +52,8 @@ class EpisodeStats:
         self.num_types = num_types
         self.device = device
         nt = len(REWARD_TERMS)
-        # [episodes, successes, recovery time sum, upright at end, steps, reward sum, term sums..., per type ...,
-        #  level (g_z <= -0.9, tilt under ~25 deg) at end]
-        self.buf = torch.zeros(7 + nt + 2 * num_types, device=device, dtype=torch.float64)
+        # [episodes, successes, recovery time sum, upright at end, steps, reward sum, term sums..., per type ...]
+        self.buf = torch.zeros(6 + nt + 2 * num_types, device=device, dtype=torch.float64)
 
     def clear(self):
         self.buf.zero_()
@@ -77,7 +76,6 @@ class EpisodeStats:
         o = 6 + nt
         b[o:o + self.num_types].index_add_(0, types, d)
         b[o + self.num_types:o + 2 * self.num_types].index_add_(0, types, succ)
-        b[-1] += ((g[:, 2] <= -0.9).to(torch.float64) * d).sum()
 
     def summary(self, type_names) -> dict[str, float]:
         nt = len(REWARD_TERMS)
@@ -88,7 +86,6 @@ class EpisodeStats:
             "success_rate": float(v[1] / eps),
             "recovery_time": float(v[2] / max(v[1], 1.0)),
             "upright_fraction": float(v[3] / eps),
-            "level_fraction": float(v[-1] / eps),
             "mean_reward": float(v[5] / max(v[4], 1.0)),
         }
         for k, name in enumerate(REWARD_TERMS):
