@@ -7,9 +7,18 @@ from afr_newton.cli import main
 
 
 def test_terrain_export(tmp_path):
-    assert main(["terrain", "--out", str(tmp_path), "--terrain", "stairs,air_beams", "--levels", "2"]) == 0
-    for name in ("terrain.obj", "terrain.ply", "overview.png"):
+    assert main(["terrain", "--out", str(tmp_path), "--terrain", "stairs,air_beams", "--levels", "2",
+                 "--formats", "obj,ply,usda"]) == 0
+    for name in ("terrain.obj", "terrain.ply", "terrain.usda", "overview.png"):
         assert (tmp_path / name).stat().st_size > 100
+    from pxr import Usd, UsdGeom
+
+    import trimesh
+
+    stage = Usd.Stage.Open(str(tmp_path / "terrain.usda"))
+    usd = UsdGeom.Mesh(stage.GetPrimAtPath("/Terrain"))
+    obj = trimesh.load(tmp_path / "terrain.obj", process=False)
+    assert len(usd.GetFaceVertexCountsAttr().Get()) == len(obj.faces)
 
 
 def test_train_resume_evaluate(tmp_path, capsys):

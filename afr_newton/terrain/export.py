@@ -10,7 +10,7 @@ import numpy as np
 
 __all__ = ["export_grid", "overview_png", "height_image", "write_png", "MESH_FORMATS"]
 
-MESH_FORMATS = ("obj", "ply", "stl", "glb", "off")  # trimesh writes these without extra packages
+MESH_FORMATS = ("obj", "ply", "stl", "glb", "off", "usda", "usd")  # trimesh writes the first five; USD needs usd-core
 OVERVIEW_MAX_PIXELS = 40_000_000  # our choice: beyond this choose a coarser resolution
 
 
@@ -32,9 +32,30 @@ def export_grid(grid, out_dir, formats=("obj", "ply"), *, basename: str = "terra
     paths = []
     for fmt in formats:
         path = out / f"{basename}.{fmt}"
-        mesh.export(str(path), file_type=fmt)
+        if fmt in ("usd", "usda"):
+            write_usd_mesh(mesh, path)
+        else:
+            mesh.export(str(path), file_type=fmt)
         paths.append(path)
     return paths
+
+
+def write_usd_mesh(mesh, path, *, prim_path: str = "/Terrain") -> Path:
+    """Write a trimesh as a USD stage (Z up, metres) with one UsdGeom.Mesh (imports usd-core lazily)."""
+    from pxr import Gf, Usd, UsdGeom, Vt
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    geom = UsdGeom.Mesh.Define(stage, prim_path)
+    geom.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, v)) for v in np.asarray(mesh.vertices)]))
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    geom.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(faces)))
+    geom.CreateFaceVertexIndicesAttr(Vt.IntArray([int(i) for i in faces.ravel()]))
+    geom.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)  # counter-clockwise seen from outside
+    stage.SetDefaultPrim(geom.GetPrim())
+    stage.GetRootLayer().Save()
+    return Path(path)
 
 
 def height_image(grid, resolution: float = 0.025) -> tuple[np.ndarray, tuple[float, float, float, float]]:
