@@ -271,6 +271,16 @@ def slope_mesh(angle_rad, size=20.0, z0=2.0):
                    indices=wp.array(faces.ravel(), dtype=wp.int32, device=DEV))
 
 
+def run_height_map(mesh, base, yaw, clip=5.0, scale=1.0) -> np.ndarray:
+    """The height-map kernel for bases (n, 3) and yaws (n,) against ``mesh``; (n, 187)."""
+    n = len(base)
+    heights = wp.zeros((n, 187), dtype=float, device=DEV)
+    wp.launch(height_map.height_map_kernel, dim=(n, 187),
+              inputs=[mesh.id, 1, wpa(base, wp.vec3), wpa(yaw), wpa(height_map.height_map_points(), wp.vec2), 1.0,
+                      clip, scale, wp.zeros(n, dtype=int, device=DEV), 0, heights], device=DEV)
+    return heights.numpy()
+
+
 def test_height_map_on_a_slope_with_yaw():
     a = math.radians(20.0)
     mesh = slope_mesh(a)
@@ -278,14 +288,11 @@ def test_height_map_on_a_slope_with_yaw():
     base = np.stack([RNG.uniform(-3, 3, n), RNG.uniform(-3, 3, n), RNG.uniform(3.5, 4.5, n)], 1).astype(np.float32)
     yaw = RNG.uniform(-math.pi, math.pi, n).astype(np.float32)
     pts = height_map.height_map_points()
-    heights = wp.zeros((n, 187), dtype=float, device=DEV)
-    wp.launch(height_map.height_map_kernel, dim=(n, 187),
-              inputs=[mesh.id, 1, wpa(base, wp.vec3), wpa(yaw), wpa(pts, wp.vec2), 1.0, 5.0, 1.0,
-                      wp.zeros(n, dtype=int, device=DEV), 0, heights], device=DEV)
+    heights = run_height_map(mesh, base, yaw)
     c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
     x = base[:, :1] + c * pts[None, :, 0] - s * pts[None, :, 1]
     ref = 2.0 + np.tan(a) * x - base[:, 2:3]
-    np.testing.assert_allclose(heights.numpy(), ref, atol=2e-4)
+    np.testing.assert_allclose(heights, ref, atol=2e-4)
     # base-relative terrain height
     bh = wp.zeros(n, dtype=float, device=DEV)
     tz = wp.zeros(n, dtype=float, device=DEV)
@@ -293,10 +300,7 @@ def test_height_map_on_a_slope_with_yaw():
     np.testing.assert_allclose(tz.numpy(), 2.0 + np.tan(a) * base[:, 0], atol=2e-4)
     np.testing.assert_allclose(bh.numpy(), base[:, 2] - tz.numpy(), atol=1e-5)
     # clipping: a base far above the terrain sees -clip * scale
-    wp.launch(height_map.height_map_kernel, dim=(1, 187),
-              inputs=[mesh.id, 1, wpa([[0.0, 0.0, 9.0]], wp.vec3), wpa([0.0]), wpa(pts, wp.vec2), 1.0, 1.0, 5.0,
-                      wp.zeros(1, dtype=int, device=DEV), 0, heights], device=DEV)
-    assert np.allclose(heights.numpy()[0], -5.0)
+    assert np.allclose(run_height_map(mesh, np.array([[0.0, 0.0, 9.0]]), np.zeros(1), clip=1.0, scale=5.0), -5.0)
 
 
 def test_height_map_layout_is_17_by_11_at_10cm():
@@ -357,15 +361,12 @@ def test_height_map_on_a_stair_tile_matches_the_exact_geometry():
     base = np.concatenate([xy, np.full((n, 1), 1.0)], 1).astype(np.float32)
     yaw = RNG.uniform(-math.pi, math.pi, n).astype(np.float32)
     pts = height_map.height_map_points()
-    heights = wp.zeros((n, 187), dtype=float, device=DEV)
-    wp.launch(height_map.height_map_kernel, dim=(n, 187),
-              inputs=[mesh.id, 1, wpa(base, wp.vec3), wpa(yaw), wpa(pts, wp.vec2), 1.0, 5.0, 1.0,
-                      wp.zeros(n, dtype=int, device=DEV), 0, heights], device=DEV)
+    heights = run_height_map(mesh, base, yaw)
     c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
     wx = base[:, :1] + c * pts[None, :, 0] - s * pts[None, :, 1]
     wy = base[:, 1:2] + s * pts[None, :, 0] + c * pts[None, :, 1]
     ref = grid.surface_height(np.stack([wx, wy], -1).reshape(-1, 2), z_top=2.0).reshape(n, 187) - base[:, 2:3]
-    got = heights.numpy()
+    got = heights
     # exact except within a hair of a riser, where float32 rays may land on either side
     close = np.abs(got - ref) < 1e-3
     assert close.mean() > 0.99, close.mean()
