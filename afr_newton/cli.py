@@ -210,8 +210,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _quiet_warp() -> None:
+    """Keep Warp's per-module load messages out of the progress bar (warnings still show)."""
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    _quiet_warp()
     if args.command == "train" and args.num_envs is None and not args.resume:
         args.num_envs = 4096 if _device_default() == "cuda" else 32
     if args.command == "train" and args.iterations is None and not args.resume:

@@ -6,6 +6,7 @@ import pytest
 import warp as wp
 
 wp.config.quiet = True
+wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no per-module load lines
 
 from afr_newton.config import EnvCfg, Range, TerrainCfg, randomization_preset  # noqa: E402
 

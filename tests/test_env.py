@@ -276,3 +276,19 @@ def test_episode_end_is_reported_before_the_reset():
     assert torch.all(info["terminal_critic_state"][:, 5] < -0.9)
     assert torch.all(obs[:, 5] > 0.8)  # the new episode starts supine
     assert torch.all(info["terminal_base_height"] > 0.2) and torch.all(info["base_height"] < 0.2)
+
+
+@pytest.mark.parametrize("robot", ["aliengo", "anymal_b", "spot"])
+def test_transfer_robots_slot_in_without_env_changes(robot):
+    env = FallRecoveryEnv(dataclasses.replace(flat_cfg(2), robot=robot))
+    obs, critic = env.reset()
+    assert obs.shape == (2, 42) and critic.shape == (2, 265)
+    assert torch.all(obs[:, 5] > 0.8)  # supine
+    for _ in range(5):
+        obs, critic, r, done, info = env.step(torch.zeros(2, 12))
+    assert torch.isfinite(critic).all() and torch.isfinite(r).all()
+    dr = env.cfg.randomization
+    trunk = info["masses"][:, 0].numpy()
+    assert np.all((trunk >= dr.trunk_mass.low + dr.payload.low) & (trunk <= dr.trunk_mass.high + dr.payload.high))
+    assert env.check_health()["nonfinite_worlds"] == 0
+    assert np.all(env.lowest_clearance() > -0.02)  # resting on the ground, not through it
