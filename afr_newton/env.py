@@ -8,7 +8,10 @@ Spec (the paper's Method and Experiments sections; issue 2's readings):
   around q_init), lowest point 0-5 cm above the terrain at a spawn point of the world's tile. Ends by
   **success** once stable standing (``SuccessCfg``) has held ``hold_steps`` = 100 consecutive steps, by
   **time-out** after ``episode_length`` = 350 steps (7 s at 50 Hz), or when the physics of the world
-  goes non-finite (reset at once and counted, never returned). Done worlds reset inside ``step``.
+  goes non-finite: such a world is reset at once and counted; no NaN reaches the returned tensors, its
+  reward is 0 and ``info["nonfinite"]`` flags the step (the runner bootstraps it from the last good state,
+  leaves it out of the episode statistics, and the curriculum keeps its level). Done worlds reset inside
+  ``step``.
 - Action a_t (12, policy joint order of the RobotSpec): q* = q_init + s a_t, s = ``action_scale``;
   tau = strength * (k_p (q* - q) - k_d qd) clipped at the effort limits, every physics substep.
 - Observation o_t (42) = [omega_b * 0.25 (3), g_b (3), (q - q_init) (12), qd * 0.05 (12), a_{t-1} (12)]
