@@ -132,6 +132,9 @@ class FallRecoveryEnv:
         self._views()
         self._graph = None
         self._use_graph = bool(cfg.use_cuda_graph and self.device.startswith("cuda"))
+        # Run the reset path only on steps where a world is done (a conditional graph node on CUDA). If the
+        # driver cannot capture that, the graph falls back to running it every step (masked, same result).
+        self._gate_resets = True
         self.reset()
 
     # ----------------------------------------------------------------------------------------------
@@ -446,7 +449,10 @@ class FallRecoveryEnv:
         self._launch(_masks_kernel, n, [self.done, self.nonfinite, self.world_mask, self.counters[2:3], self.any_done])
         # The reset path (curriculum, randomization, MuJoCo's mass-dependent constants, new poses) only runs
         # on steps where some world is done: a conditional node inside the CUDA graph.
-        wp.capture_if(self.any_done, on_true=self._reset_done_worlds)
+        if self._gate_resets:
+            wp.capture_if(self.any_done, on_true=self._reset_done_worlds)
+        else:
+            self._reset_done_worlds()
         self._gather()
         self._observe(self.done, 1)
         self._launch(observations.history_kernel, (n, OBS_DIM), [self.obs, self.done, self.history])
@@ -516,14 +522,18 @@ class FallRecoveryEnv:
         the step as a CUDA graph for the next calls."""
         self._step_device()
         snapshot = self.state_dict()  # recording a graph launches nothing, but keep the env exactly as it is
-        try:
-            with wp.ScopedCapture(device=self.device) as capture:
-                self._step_device()
-            self._graph = capture.graph
-        except Exception as exc:  # pragma: no cover - depends on the device
-            warnings.warn(f"CUDA graph capture failed ({exc}); stepping without a graph", stacklevel=2)
-            self._use_graph = False
-            self.load_state_dict(snapshot)
+        for gate in (True, False):
+            self._gate_resets = gate
+            try:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._step_device()
+                self._graph = capture.graph
+                return
+            except Exception as exc:  # pragma: no cover - depends on the device and driver
+                self.load_state_dict(snapshot)
+                what = "with the reset path as a conditional node" if gate else "at all"
+                warnings.warn(f"CUDA graph capture failed {what} ({exc})", stacklevel=2)
+        self._use_graph = False  # step without a graph
 
     def check_health(self, *, raise_on_overflow: bool = True) -> dict:
         """Read the device counters once (one host sync) and raise on contact-buffer overflow."""

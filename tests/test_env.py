@@ -240,9 +240,10 @@ def test_bad_input_raises(dr_env):
         dr_env.step(np.zeros((64, 12), np.float32))
 
 
-def _trajectory(seed):
-    cfg = flat_cfg(3, seed=seed)
+def _trajectory(seed, *, episode_length=350, gate_resets=True):
+    cfg = flat_cfg(3, seed=seed, episode_length=episode_length)
     env = FallRecoveryEnv(cfg)
+    env._gate_resets = gate_resets
     g = torch.Generator().manual_seed(0)
     for _ in range(15):
         env.step(torch.randn(3, 12, generator=g))
@@ -253,6 +254,8 @@ def test_same_seed_same_trajectory_different_seed_different():
     a, b, c = _trajectory(1), _trajectory(1), _trajectory(2)
     np.testing.assert_array_equal(a, b)
     assert np.abs(a - c).max() > 1e-2
+    # resets every 4 steps: the reset path gated on "any world done" gives the same result as always running it
+    np.testing.assert_array_equal(_trajectory(1, episode_length=4), _trajectory(1, episode_length=4, gate_resets=False))
 
 
 def test_env_cfg_defaults_match_the_paper():
