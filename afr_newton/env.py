@@ -396,12 +396,25 @@ class FallRecoveryEnv:
         ])
         newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.world_mask)
         sc.solver.reset(self.state_0, world_mask=self.world_mask, flags=0)
+        self._clear_episodes(mask)
+
+    def _clear_episodes(self, mask: wp.array) -> None:
+        """Zero the per-episode buffers of the masked worlds and their contact readings (stale for a world
+        that starts a new episode)."""
+        n = self.num_envs
         self._launch(resets.clear_episode_kernel, n, [
             mask, self.episode_step, self.stand_count, self.actions, self.actions_prev, self.actions_prev2,
             self.episode_sums, self.episode_index,
         ])
-        # contact readings of the previous episode are stale for a reset world
         self._launch(_zero_masked_contacts_kernel, n, [mask, self.foot_force, self.foot_contact, self.trunk_contact])
+
+    def _observe_new_episodes(self, mask: wp.array) -> None:
+        """After the masked worlds started new episodes: fresh state for every world, their first
+        observation and critic state, the history (filled for them, rolled for the others), qd_prev."""
+        self._gather()
+        self._observe(mask, 1)
+        self._launch(observations.history_kernel, (self.num_envs, OBS_DIM), [self.obs, mask, self.history])
+        wp.copy(self.qd_prev, self.qd)
 
     def _reset_done_worlds(self) -> None:
         self._reset_worlds(self.done)
@@ -453,10 +466,7 @@ class FallRecoveryEnv:
             wp.capture_if(self.any_done, on_true=self._reset_done_worlds)
         else:
             self._reset_done_worlds()
-        self._gather()
-        self._observe(self.done, 1)
-        self._launch(observations.history_kernel, (n, OBS_DIM), [self.obs, self.done, self.history])
-        wp.copy(self.qd_prev, self.qd)
+        self._observe_new_episodes(self.done)
 
     # ----------------------------------------------------------------------------------------------
     # public API
@@ -464,16 +474,12 @@ class FallRecoveryEnv:
     def reset(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Reset every world; returns (obs, critic_state)."""
         with wp.ScopedDevice(self.device):
-            n = self.num_envs
             self.success.zero_()
             self.valid.fill_(1)
             self.world_mask.fill_(True)
             self._reset_worlds(self.all_mask, curriculum=False)
             self.world_mask.zero_()
-            self._gather()
-            self._observe(self.all_mask, 0)
-            self._launch(observations.history_kernel, (n, OBS_DIM), [self.obs, self.all_mask, self.history])
-            wp.copy(self.qd_prev, self.qd)
+            self._observe_new_episodes(self.all_mask)
             self.done.zero_()
         return self.obs_t, self.critic_t
 
@@ -575,17 +581,9 @@ class FallRecoveryEnv:
             newton.eval_fk(self.scene.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.world_mask)
             sc.solver.reset(self.state_0, world_mask=self.world_mask, flags=0)
             self.success.zero_()
-            self._launch(resets.clear_episode_kernel, self.num_envs, [
-                mask, self.episode_step, self.stand_count, self.actions, self.actions_prev, self.actions_prev2,
-                self.episode_sums, self.episode_index,
-            ])
+            self._clear_episodes(mask)
             self.world_mask.zero_()
-            self._launch(_zero_masked_contacts_kernel, self.num_envs, [mask, self.foot_force, self.foot_contact,
-                                                                        self.trunk_contact])
-            self._gather()
-            self._observe(mask, 1)
-            self._launch(observations.history_kernel, (self.num_envs, OBS_DIM), [self.obs, mask, self.history])
-            wp.copy(self.qd_prev, self.qd)
+            self._observe_new_episodes(mask)
 
     def lowest_clearance(self) -> np.ndarray:
         """Per world, the smallest gap [m] between a robot collision shape and the terrain below it."""
