@@ -169,6 +169,9 @@ class TerrainRanges:
     cantilever_width: tuple[float, float] = (0.30, 0.15)  # m (our choice)
 
 
+TERRAIN_COLLISION = ("global", "per_world")
+
+
 @dataclass
 class TerrainCfg:
     """The static terrain grid: rows are difficulty levels, columns terrain types (legged_gym layout)."""
@@ -184,6 +187,15 @@ class TerrainCfg:
     # Curriculum: worlds start at levels in [0, max_init_level].
     max_init_level: int = 3
     curriculum: bool = True
+    # How the physics sees the terrain's boxes (our choice, measured in benchmarks/RESULTS.md):
+    # "global": every box is one static shape shared by all worlds (world -1);
+    # "per_world": each world holds copies of the boxes near its robot in its own static box slots,
+    # refreshed after every policy step in which the base entered another cell (afr_newton/terrain/zones.py).
+    collision: str = "per_world"
+    collision_cell_size: float = 0.5  # m, side of the cells the per-world box lists are made for
+    # m, added to the robot's reach (from its model): how far the base may move in one policy step
+    # (0.02 s at up to 7.5 m/s)
+    collision_margin: float = 0.15
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -293,6 +305,11 @@ class EnvCfg:
             raise ValueError("RewardParams.soft_position_fraction must be in (0, 1]")
         if self.terrain.num_levels < 1 or self.terrain.tile_size <= 1.0:
             raise ValueError("TerrainCfg.num_levels must be >= 1 and tile_size > 1 m")
+        if self.terrain.collision not in TERRAIN_COLLISION:
+            raise ValueError(f"TerrainCfg.collision must be one of {', '.join(TERRAIN_COLLISION)}, "
+                             f"got {self.terrain.collision!r}")
+        if not (self.terrain.collision_cell_size > 0.0 and self.terrain.collision_margin >= 0.0):
+            raise ValueError("TerrainCfg.collision_cell_size must be > 0 m and collision_margin >= 0 m")
         if self.contacts.per_world < 1 or self.contacts.pairs_per_world < 1:
             raise ValueError("ContactCfg.per_world and pairs_per_world must be >= 1")
         self.randomization.validate()

@@ -49,10 +49,11 @@ import warp as wp
 import newton
 
 from .config import REWARD_TERMS, EnvCfg
-from .kernels import actuation, contacts, height_map, observations, randomization, resets, rewards, state, terminations
+from .kernels import (actuation, collision_zones, contacts, height_map, observations, randomization, resets, rewards,
+                      state, terminations)
 from .kernels.observations import CRITIC_DIM, ETA_DIM, HEIGHT_DIM, OBS_DIM
 from .robots import RobotSpec, get_robot
-from .scene import Scene, build_scene
+from .scene import PARKED_HALF, PARKED_Z, Scene, build_scene
 from .terrain import TerrainGrid
 
 RAY_HEIGHT = 1.0  # m above the base where height-map rays start
@@ -250,6 +251,15 @@ class FallRecoveryEnv:
         self.all_mask = wp.ones(n, dtype=int, device=dev)
         self.mesh_id = sc.terrain_mesh.id if sc.terrain_mesh is not None else wp.uint64(0)
         self.has_mesh = 1 if sc.terrain_mesh is not None else 0
+        # per-world terrain collision zones (TerrainCfg.collision = "per_world")
+        if sc.zones is not None:
+            bx = t.boxes
+            self.zone_cell = wp.full(n, -2, dtype=int, device=dev)  # -2: no cell yet, every slot is filled
+            self.zone_new_cell = z(n, dtype=int)
+            self.zone_boxes = wp.array(sc.zones.boxes, dtype=int, device=dev)
+            self.zone_box_xform = wp.array(np.concatenate([bx.centers, bx.quats], axis=1).astype(np.float32),
+                                           dtype=wp.transform, device=dev)
+            self.zone_box_half = wp.array(bx.half_extents.astype(np.float32), dtype=wp.vec3, device=dev)
 
     def _ranges(self) -> randomization.RandomizationRanges:
         dr = self.cfg.randomization
@@ -378,7 +388,7 @@ class FallRecoveryEnv:
             self.nominal_body_com, self.link_masses, self.com_offset,
             m.body_mass, m.body_inv_mass, m.body_inertia, m.body_inv_inertia, m.body_com,
         ])
-        self._launch(randomization.apply_friction_kernel, (n, sc.shapes_per_world), [
+        self._launch(randomization.apply_friction_kernel, (n, sc.robot_shapes), [
             mask, sc.shapes_per_world, sc.first_robot_shape, self.friction, m.shape_material_mu,
         ])
         sc.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
@@ -415,6 +425,24 @@ class FallRecoveryEnv:
         self._observe(mask, 1)
         self._launch(observations.history_kernel, (self.num_envs, OBS_DIM), [self.obs, mask, self.history])
         wp.copy(self.qd_prev, self.qd)
+        self._refresh_collision_zones()
+
+    def _refresh_collision_zones(self) -> None:
+        """Per-world terrain: refill the box slots of every world whose base entered another cell."""
+        sc = self.scene
+        zn = sc.zones
+        if zn is None:
+            return
+        n, m = self.num_envs, sc.model
+        self._launch(collision_zones.zone_cell_kernel, n, [
+            self.base_pos, zn.x0, zn.y0, zn.cell_size, zn.nx, zn.ny, self.zone_new_cell,
+        ])
+        self._launch(collision_zones.fill_zone_kernel, (n, sc.zone_slots), [
+            self.zone_new_cell, self.zone_cell, self.zone_boxes, self.zone_box_xform, self.zone_box_half,
+            sc.first_robot_shape + sc.robot_shapes, sc.shapes_per_world, PARKED_Z, PARKED_HALF,
+            m.shape_transform, m.shape_scale, m.shape_collision_radius,
+        ])
+        self._launch(collision_zones.commit_zone_kernel, n, [self.zone_new_cell, self.zone_cell])
 
     def _reset_done_worlds(self) -> None:
         self._reset_worlds(self.done)
@@ -422,7 +450,7 @@ class FallRecoveryEnv:
     def _clearance(self, mask: wp.array) -> None:
         """Lowest robot-terrain gap per masked world into ``self.clearance`` (which must start large)."""
         sc, m = self.scene, self.scene.model
-        self._launch(resets.clearance_kernel, (self.num_envs, sc.shapes_per_world), [
+        self._launch(resets.clearance_kernel, (self.num_envs, sc.robot_shapes), [
             mask, self.mesh_id, self.has_mesh, sc.first_robot_shape, sc.shapes_per_world, m.shape_body,
             m.shape_type, m.shape_scale, m.shape_transform, m.shape_collision_radius, self.state_0.body_q,
             self.clearance,
@@ -642,6 +670,9 @@ class FallRecoveryEnv:
             self.scene.solver.notify_model_changed(
                 newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
             self._gather()
+            if self.scene.zones is not None:
+                self.zone_cell.fill_(-2)  # refill every world's terrain slots around its restored pose
+                self._refresh_collision_zones()
 
     # convenience for tests, evaluation and the viewer ------------------------------------------------
     def joint_q(self) -> np.ndarray:

@@ -1,12 +1,17 @@
 """The only place that calls Newton's builder: robot + terrain -> Model, solver, collision pipeline.
 
-N copies of the robot are replicated as separate worlds (world i holds robot i) on one shared static
-terrain (world -1): a ground plane at z = 0 plus the terrain grid's boxes as collision primitives.
-Newton's ``CollisionPipeline`` makes the contacts and ``SolverMuJoCo`` (MuJoCo Warp) integrates them,
-so mesh terrain works the same way as primitives.
+N copies of the robot are replicated as separate worlds (world i holds robot i) over a shared ground
+plane at z = 0 (world -1). The terrain grid's boxes are collision primitives, in one of two forms
+(``TerrainCfg.collision``):
+- "global": one static shape per box in world -1, shared by every world;
+- "per_world": every world owns ``zone_slots`` static box shapes that the env fills with copies of the
+  boxes near its robot (``terrain.zones``); Newton's broad phase then sorts tens of shapes per world
+  instead of every box of the grid.
+Newton's ``CollisionPipeline`` makes the contacts and ``SolverMuJoCo`` (MuJoCo Warp) integrates them.
 
 Index bookkeeping (all derived from the model, checked at build time):
-- world w's bodies are ``w * bodies_per_world + b``, its shapes ``first_robot_shape + w * shapes_per_world + s``;
+- world w's bodies are ``w * bodies_per_world + b``, its shapes ``first_robot_shape + w * shapes_per_world + s``
+  (robot shapes s < robot_shapes, then the zone slots s = robot_shapes + k);
 - its generalized coordinates start at ``w * coord_stride`` (7 base + joints), velocities at ``w * dof_stride``;
 - ``policy_to_coord[j]`` / ``policy_to_dof[j]`` map the policy's joint j (RobotSpec order) to the
   offsets inside one world.
@@ -27,8 +32,11 @@ from .config import EnvCfg
 from .kernels.contacts import ROLE_TRUNK
 from .robots import RobotSpec
 from .terrain import TerrainGrid
+from .terrain.zones import CollisionZones, build_collision_zones
 
 TERRAIN_FRICTION = 0.01  # below DomainRandomization.friction's range; see build_scene
+PARKED_Z = -10.0  # m: where an unused zone slot waits, under the ground plane and out of every robot's reach
+PARKED_HALF = 0.01  # m: its half extent
 GROUP_OF = {"base": 0, "hip": 1, "thigh": 2, "calf": 3}
 
 
@@ -43,7 +51,11 @@ class Scene:
     terrain_mesh: wp.Mesh | None
     num_worlds: int
     bodies_per_world: int
-    shapes_per_world: int
+    shapes_per_world: int  # stride of a world's shapes: robot_shapes + zone_slots
+    robot_shapes: int
+    zone_slots: int  # 0 with global terrain shapes
+    zones: CollisionZones | None
+    robot_reach: float
     first_robot_shape: int
     coord_stride: int
     dof_stride: int
@@ -112,36 +124,73 @@ def build_robot(spec: RobotSpec) -> tuple[newton.ModelBuilder, dict]:
     return robot, info
 
 
+def robot_reach(builder: newton.ModelBuilder) -> float:
+    """An upper bound [m] on how far any collision shape of the robot in ``builder`` reaches from its
+    root body's origin, in any joint configuration: the joint offsets along each body's chain, plus the
+    shape's offset and bounding radius."""
+    reach = np.zeros(builder.body_count)
+    done = np.zeros(builder.body_count, dtype=bool)
+    for j in range(len(builder.joint_parent)):  # Newton orders joints parent before child
+        parent, child = builder.joint_parent[j], builder.joint_child[j]
+        base = reach[parent] if parent >= 0 else 0.0
+        offset = 0.0 if parent < 0 else (float(np.linalg.norm(np.asarray(builder.joint_X_p[j])[:3]))
+                                         + float(np.linalg.norm(np.asarray(builder.joint_X_c[j])[:3])))
+        reach[child] = base + offset
+        done[child] = True
+    if not done.all():
+        raise RuntimeError("robot_reach: some bodies have no joint; the robot model is not a tree")
+    out = 0.0
+    for s in range(builder.shape_count):
+        b = builder.shape_body[s]
+        if b < 0:
+            continue
+        local = float(np.linalg.norm(np.asarray(builder.shape_transform[s])[:3]))
+        out = max(out, reach[b] + local + float(builder.shape_collision_radius[s]))
+    return out
+
+
 def build_scene(cfg: EnvCfg, spec: RobotSpec, terrain: TerrainGrid, device: str) -> Scene:
     if cfg.randomization.friction.low <= TERRAIN_FRICTION:
         raise ValueError(f"DomainRandomization.friction must stay above the terrain's {TERRAIN_FRICTION} "
                          "(MuJoCo takes the larger friction of two geoms)")
     robot, info = build_robot(spec)
+    robot_shapes = robot.shape_count
+    reach = robot_reach(robot)
+    tc = cfg.terrain
+    # MuJoCo combines the friction of two geoms by their maximum: a terrain friction below every
+    # randomized robot friction lets the robot's decide alone (not 0: MuJoCo warns that friction under
+    # 1e-5 may cause NaN).
+    ground_cfg = newton.ModelBuilder.ShapeConfig(mu=TERRAIN_FRICTION)
+    boxes = terrain.boxes
+    zones = None
+    if tc.collision == "per_world" and len(boxes.centers) > 0:
+        zones = build_collision_zones(boxes, terrain.extent, cell_size=tc.collision_cell_size,
+                                      radius=reach + tc.collision_margin)
+        # the zone slots: static boxes of this world, parked out of reach until the env fills them
+        slot_cfg = newton.ModelBuilder.ShapeConfig(mu=TERRAIN_FRICTION, is_visible=False)
+        for _ in range(zones.slots):
+            robot.add_shape_box(body=-1, xform=wp.transform(wp.vec3(0.0, 0.0, PARKED_Z), wp.quat_identity()),
+                                hx=PARKED_HALF, hy=PARKED_HALF, hz=PARKED_HALF, cfg=slot_cfg)
     n = cfg.num_envs
     builder = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
     builder.replicate(robot, n, spacing=(0.0, 0.0, 0.0))
-
-    # The static terrain, shared by every world. MuJoCo combines the friction of two geoms by their
-    # maximum: a terrain friction below every randomized robot friction lets the robot's decide alone
-    # (not 0: MuJoCo warns that friction under 1e-5 may cause NaN).
-    ground_cfg = newton.ModelBuilder.ShapeConfig(mu=TERRAIN_FRICTION)
     builder.add_ground_plane(cfg=ground_cfg)
-    boxes = terrain.boxes
-    for k in range(len(boxes.centers)):
-        c = boxes.centers[k]
-        q = boxes.quats[k]
-        h = boxes.half_extents[k]
-        builder.add_shape_box(
-            body=-1,
-            xform=wp.transform(wp.vec3(*map(float, c)), wp.quat(*map(float, q))),
-            hx=float(h[0]), hy=float(h[1]), hz=float(h[2]),
-            cfg=ground_cfg,
-        )
+    if zones is None:  # the boxes as static shapes shared by every world
+        for k in range(len(boxes.centers)):
+            c = boxes.centers[k]
+            q = boxes.quats[k]
+            h = boxes.half_extents[k]
+            builder.add_shape_box(
+                body=-1,
+                xform=wp.transform(wp.vec3(*map(float, c)), wp.quat(*map(float, q))),
+                hx=float(h[0]), hy=float(h[1]), hz=float(h[2]),
+                cfg=ground_cfg,
+            )
     model = builder.finalize(device=device)
 
     bodies_per_world = robot.body_count
-    shapes_per_world = robot.shape_count
+    shapes_per_world = robot.shape_count  # robot shapes + zone slots
     coord_stride = robot.joint_coord_count
     dof_stride = robot.joint_dof_count
     # replicate() lays worlds out contiguously: check it, every index in the kernels relies on it.
@@ -154,7 +203,8 @@ def build_scene(cfg: EnvCfg, spec: RobotSpec, terrain: TerrainGrid, device: str)
         raise RuntimeError("unexpected Newton world layout; afr_newton's index bookkeeping needs updating")
 
     shape_role = -np.ones(model.shape_count, dtype=np.int32)
-    shape_role[: n * shapes_per_world] = np.tile(info["shape_role"], n)
+    role = np.concatenate([info["shape_role"], -np.ones(shapes_per_world - robot_shapes, dtype=np.int32)])
+    shape_role[: n * shapes_per_world] = np.tile(role, n)
 
     rigid_contact_max = cfg.contacts.per_world * n
     pipeline = newton.CollisionPipeline(
@@ -198,7 +248,8 @@ def build_scene(cfg: EnvCfg, spec: RobotSpec, terrain: TerrainGrid, device: str)
     return Scene(
         model=model, solver=solver, pipeline=pipeline, contacts=contacts, observables=observables,
         terrain=terrain, terrain_mesh=terrain_mesh, num_worlds=n,
-        bodies_per_world=bodies_per_world, shapes_per_world=shapes_per_world, first_robot_shape=0,
+        bodies_per_world=bodies_per_world, shapes_per_world=shapes_per_world, robot_shapes=robot_shapes,
+        zone_slots=zones.slots if zones is not None else 0, zones=zones, robot_reach=reach, first_robot_shape=0,
         coord_stride=coord_stride, dof_stride=dof_stride,
         policy_to_coord=info["policy_to_coord"], policy_to_dof=info["policy_to_dof"],
         body_group=info["body_group"], shape_role=shape_role, rigid_contact_max=rigid_contact_max,

@@ -30,7 +30,9 @@ def view(checkpoint, *, terrain=("all",), num_envs: int = 16, robot: str | None 
                                   randomization=randomization_preset("payload"))
     if robot is not None:
         env_cfg.robot = robot
-    env_cfg.terrain = TerrainCfg(types=tuple(terrain), curriculum=False, seed=seed)
+    # global terrain shapes: the viewer draws the model's shapes, and so the whole grid (a few worlds
+    # step as fast either way; per-world slots would show only the boxes near each robot)
+    env_cfg.terrain = TerrainCfg(types=tuple(terrain), curriculum=False, seed=seed, collision="global")
     env = FallRecoveryEnv(env_cfg)
     viewer = ViewerViser(host=host, port=port, record_to_viser=record, verbose=False)
     viewer.set_model(env.scene.model)

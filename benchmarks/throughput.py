@@ -20,6 +20,9 @@ import datetime
 import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 
 import torch
@@ -40,10 +43,18 @@ def card_name(device: str) -> str:
 
 
 def used_memory_gb(device: str) -> float:
+    """Device memory in use by everything (driver context, Warp's pool, torch's cache) [GiB]."""
     if not device.startswith("cuda"):
         return float("nan")
     free, total = torch.cuda.mem_get_info()
     return (total - free) / 2**30
+
+
+def allocated_peak_gb(device: str) -> float:
+    """Peak of the memory our process allocated: Warp's pool high-water mark + torch's [GiB]."""
+    if not device.startswith("cuda"):
+        return float("nan")
+    return (wp.get_mempool_used_mem_high(device) + torch.cuda.max_memory_allocated()) / 2**30
 
 
 def sync(device: str) -> None:
@@ -62,11 +73,58 @@ def time_env(env, actions, device) -> float:
     return time.perf_counter() - t0
 
 
-def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, ablate_notify: bool = False) -> dict:
+def profile_stages(env, actions, device) -> dict:
+    """Seconds per policy step spent in each stage, measured without the CUDA graph by synchronising
+    around Newton's collision, MuJoCo's step and the reset path (the rest is our kernels)."""
+    sc = env.scene
+    spent = {"collide": 0.0, "solver": 0.0, "notify_model_changed": 0.0, "reset_path": 0.0}
+    originals = {}
+
+    def timed(obj, name, key):
+        fn = getattr(obj, name)
+        originals[(obj, name)] = fn
+
+        def wrapper(*a, **k):
+            sync(device)
+            t = time.perf_counter()
+            out = fn(*a, **k)
+            sync(device)
+            spent[key] += time.perf_counter() - t
+            return out
+
+        setattr(obj, name, wrapper)
+
+    timed(sc.pipeline, "collide", "collide")
+    timed(sc.solver, "step", "solver")
+    timed(sc.solver, "notify_model_changed", "notify_model_changed")
+    timed(env, "_reset_done_worlds", "reset_path")
+    env.reset()
+    sync(device)
+    spent.update({k: 0.0 for k in spent})  # count the steps only, not the reset before them
+    t0 = time.perf_counter()
+    with wp.ScopedDevice(env.device):
+        for a in actions:
+            env.actions_in_t.copy_(a)
+            env._step_device()
+    sync(device)
+    total = time.perf_counter() - t0
+    for (obj, name) in originals:
+        delattr(obj, name)  # the wrappers were instance attributes: the class methods show through again
+    steps = len(actions)
+    out = {k: v / steps for k, v in spent.items()}
+    out["total"] = total / steps
+    out["our_kernels"] = out["total"] - out["collide"] - out["solver"] - out["reset_path"]
+    return out
+
+
+def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, ablate_notify: bool = False,
+              profile: bool = False, collision: str | None = None) -> dict:
     cfg = TrainCfg()
     cfg.env.num_envs = n
     cfg.env.device = device
     cfg.env.terrain = TerrainCfg(types=(terrain,))
+    if collision is not None:
+        cfg.env.terrain.collision = collision
     t0 = time.perf_counter()
     env = FallRecoveryEnv(cfg.env)
     build_s = time.perf_counter() - t0
@@ -111,10 +169,11 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
         for k in range(2):
             env.step(actions[k])
         no_notify_s = time_env(env, actions, device)
-        env.scene.solver.notify_model_changed = notify
+        del env.scene.solver.notify_model_changed  # the class method shows through again
         env._graph = None
         for k in range(2):
             env.step(actions[k])
+    stages = profile_stages(env, actions[: min(steps, 20)], device) if profile else None
 
     # (c) end-to-end training
     env.reset()
@@ -122,24 +181,30 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
     runner.learn(1)  # warm-up: compiles the update path
     sync(device)
     t0 = time.perf_counter()
-    runner.learn(train_iters)
+    rows = runner.learn(train_iters)
     sync(device)
     train_s = time.perf_counter() - t0
-    mem_peak = used_memory_gb(device)
+    last = rows[-train_iters:]
     train_steps = n * cfg.ppo.num_steps_per_env * train_iters
     out = {
-        "terrain": terrain, "num_envs": n, "boxes": int(len(env.terrain.boxes.centers)),
+        "terrain": terrain, "num_envs": n, "collision": env.cfg.terrain.collision,
+        "boxes": int(len(env.terrain.boxes.centers)), "shapes": int(env.scene.model.shape_count),
         "build_s": build_s,
         "physics_env_steps_per_s": n * steps / phys_s,
         "physics_substeps_per_s": n * steps * cfg.env.decimation / phys_s,
         "env_steps_per_s": n * steps / env_s,
         "env_steps_per_s_without_notify": n * steps / no_notify_s,
         "train_env_steps_per_s": train_steps / train_s,
-        "mem_env_gb": mem_env, "mem_peak_gb": mem_peak,
+        "collection_s_per_iter": sum(r["collection_s"] for r in last) / train_iters,
+        "learning_s_per_iter": sum(r["learning_s"] for r in last) / train_iters,
+        "mem_env_gb": mem_env, "mem_in_use_gb": used_memory_gb(device), "mem_allocated_peak_gb": allocated_peak_gb(device),
         "contact_overflow_substeps": health["contact_overflow_substeps"],
         "solver_overflow": health["solver_overflow_world_substeps"],
         "nonfinite_worlds": health["nonfinite_worlds"],
+        "graph": bool(env._use_graph), "reset_gated": bool(env._gate_resets),
     }
+    if stages is not None:
+        out["stage_ms_per_step"] = {k: 1e3 * v for k, v in stages.items()}
     out["b_over_a"] = out["env_steps_per_s"] / out["physics_env_steps_per_s"]
     out["c_over_a"] = out["train_env_steps_per_s"] / out["physics_env_steps_per_s"]
     del runner, env
@@ -147,14 +212,18 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
 
 
 def table(rows: list[dict], card: str) -> str:
-    head = ("terrain", "worlds", "(a) physics env-steps/s", "substeps/s", "(b) env steps/s", "(c) train steps/s",
-            "b/a", "c/a", "mem GB", "overflow")
+    head = ("terrain", "collision", "worlds", "(a) physics env-steps/s", "substeps/s", "(b) env steps/s",
+            "(c) train steps/s", "b/a", "c/a", "mem in use GB", "overflow")
     lines = [f"card: {card}", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['terrain']} | {r.get('collision', '')} | {r['num_envs']} | failed: {r['error']} |")
+            continue
         lines.append(
-            f"| {r['terrain']} | {r['num_envs']} | {r['physics_env_steps_per_s']:,.0f} | {r['physics_substeps_per_s']:,.0f} | "
-            f"{r['env_steps_per_s']:,.0f} | {r['train_env_steps_per_s']:,.0f} | {r['b_over_a']:.2f} | {r['c_over_a']:.2f} | "
-            f"{r['mem_peak_gb']:.1f} | {r['contact_overflow_substeps']}/{r['solver_overflow']} |"
+            f"| {r['terrain']} | {r['collision']} | {r['num_envs']} | {r['physics_env_steps_per_s']:,.0f} | "
+            f"{r['physics_substeps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['train_env_steps_per_s']:,.0f} | "
+            f"{r['b_over_a']:.2f} | {r['c_over_a']:.2f} | {r['mem_in_use_gb']:.1f} | "
+            f"{r['contact_overflow_substeps']}/{r['solver_overflow']} |"
         )
     return "\n".join(lines)
 
@@ -163,23 +232,57 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, nargs="+", default=[4096, 8192])
     p.add_argument("--terrain", nargs="+", default=["flat", "all"])
+    p.add_argument("--collision", nargs="+", default=[None],
+                   help="terrain collision representations to compare (TerrainCfg.collision); default: the config's")
     p.add_argument("--device", default="cuda:0" if wp.is_cuda_available() else "cpu")
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--train-iters", type=int, default=3)
-    p.add_argument("--out", default=None, help="JSON file for the rows")
+    p.add_argument("--out", default=None, help="JSON file for the rows (rewritten after every row)")
     p.add_argument("--ablate-notify", action="store_true", help="also time the env step without notify_model_changed")
+    p.add_argument("--profile", action="store_true", help="also time collision, solver, reset path and our kernels")
+    p.add_argument("--in-process", action="store_true",
+                   help="run every row in this process (default: one subprocess per row, so that each row's "
+                        "memory figure is its own and a failing row does not stop the others)")
+    p.add_argument("--row-json", default=None, help=argparse.SUPPRESS)  # internal: child process output
     args = p.parse_args()
     card = card_name(args.device)
+    combos = [(t, c, n) for t in args.terrain for c in args.collision for n in args.num_envs]
+    if args.row_json is not None:  # child: exactly one row
+        (t, c, n), = combos
+        r = bench_one(t, n, args.device, args.steps, args.train_iters, args.ablate_notify, args.profile, c)
+        with open(args.row_json, "w") as f:
+            json.dump(r, f)
+        return
     rows = []
-    for terrain in args.terrain:
-        for n in args.num_envs:
-            r = bench_one(terrain, n, args.device, args.steps, args.train_iters, args.ablate_notify)
-            rows.append(r)
-            print(json.dumps(r), flush=True)
+    for t, c, n in combos:
+        if args.in_process:
+            r = bench_one(t, n, args.device, args.steps, args.train_iters, args.ablate_notify, args.profile, c)
+        else:
+            r = run_child(args, t, c, n)
+        rows.append(r)
+        print(json.dumps(r), flush=True)
+        if args.out:
+            with open(args.out, "w") as f:
+                json.dump({"card": card, "date": datetime.date.today().isoformat(), "rows": rows}, f, indent=2)
     print(table(rows, card))
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump({"card": card, "date": datetime.date.today().isoformat(), "rows": rows}, f, indent=2)
+
+
+def run_child(args, terrain: str, collision: str | None, n: int) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "row.json")
+        cmd = [sys.executable, os.path.abspath(__file__), "--num-envs", str(n), "--terrain", terrain,
+               "--device", args.device, "--steps", str(args.steps), "--train-iters", str(args.train_iters),
+               "--row-json", path]
+        if collision is not None:
+            cmd += ["--collision", collision]
+        cmd += ["--ablate-notify"] * args.ablate_notify + ["--profile"] * args.profile
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0 or not os.path.exists(path):
+            lines = (proc.stderr or proc.stdout).strip().splitlines()
+            return {"terrain": terrain, "collision": collision, "num_envs": n,
+                    "error": lines[-1] if lines else f"exit status {proc.returncode}"}
+        with open(path) as f:
+            return json.load(f)
 
 
 if __name__ == "__main__":

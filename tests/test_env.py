@@ -11,6 +11,7 @@ from conftest import flat_cfg
 from afr_newton.config import EnvCfg, Range, TerrainCfg
 from afr_newton.env import ContactOverflowError, FallRecoveryEnv
 from afr_newton.kernels.observations import CRITIC_DIM, OBS_DIM
+from afr_newton.scene import TERRAIN_FRICTION
 
 ETA = slice(OBS_DIM, OBS_DIM + 36)
 
@@ -162,8 +163,10 @@ def test_randomization_spans_table2_and_is_in_the_model(dr_env):
     for g in range(4):
         np.testing.assert_allclose(body_mass[:, group == g], np.repeat(last["m"][:, g:g + 1].numpy(), (group == g).sum(), 1),
                                    rtol=1e-6)
+    rs = env.scene.robot_shapes
     mu = model.shape_material_mu.numpy()[: 64 * spw].reshape(64, spw)
-    np.testing.assert_allclose(mu, np.repeat(last["mu"].numpy()[:, None], spw, 1), rtol=1e-6)
+    np.testing.assert_allclose(mu[:, :rs], np.repeat(last["mu"].numpy()[:, None], rs, 1), rtol=1e-6)
+    np.testing.assert_allclose(mu[:, rs:], TERRAIN_FRICTION)  # terrain slots (if any) keep the terrain's
     com = model.body_com.numpy().reshape(64, bpw, 3)[:, group == 0][:, 0]
     np.testing.assert_allclose(com - env.nominal_body_com.numpy()[group == 0][0], last["com"].numpy(), atol=1e-6)
 

@@ -371,3 +371,54 @@ def test_height_map_on_a_stair_tile_matches_the_exact_geometry():
     close = np.abs(got - ref) < 1e-3
     assert close.mean() > 0.99, close.mean()
     assert len(np.unique(np.round(ref, 3))) > 3  # the map really sees several steps
+
+
+# ------------------------------------------------------------------------------------------------
+# per-world terrain collision zones
+# ------------------------------------------------------------------------------------------------
+
+
+def test_collision_zone_kernels_match_numpy():
+    from afr_newton.kernels import collision_zones as cz
+
+    n, slots, stride, first, nboxes = 9, 5, 8, 3, 20
+    x0, y0, cell, nx, ny = -1.0, -2.0, 0.5, 6, 4
+    pos = RNG.uniform(-1.5, 2.5, size=(n, 3)).astype(np.float32)
+    pos[0] = np.nan  # a non-finite world has no cell
+    ix, iy = np.floor((pos[:, 0] - x0) / cell), np.floor((pos[:, 1] - y0) / cell)
+    inside = np.isfinite(ix) & (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    ref_cell = np.where(inside, np.nan_to_num(ix) * ny + np.nan_to_num(iy), -1).astype(np.int64)
+    new_cell = wp.zeros(n, dtype=int, device=DEV)
+    wp.launch(cz.zone_cell_kernel, n, [wpa(pos, wp.vec3), x0, y0, cell, nx, ny, new_cell], device=DEV)
+    np.testing.assert_array_equal(new_cell.numpy(), ref_cell)
+
+    table = RNG.integers(-1, nboxes, size=(nx * ny, slots)).astype(np.int32)
+    xform = np.concatenate([RNG.normal(size=(nboxes, 3)), random_quats(nboxes)], axis=1).astype(np.float32)
+    half = RNG.uniform(0.05, 1.0, size=(nboxes, 3)).astype(np.float32)
+    old_cell = ref_cell.copy()
+    old_cell[::2] = -2  # odd worlds: same cell as before, their slots must stay untouched
+    old_cell[0] = 5  # world 0 left the cells: parked
+    total = first + n * stride
+    st0 = RNG.normal(size=(total, 7)).astype(np.float32)
+    sc0 = RNG.normal(size=(total, 3)).astype(np.float32)
+    rad0 = RNG.normal(size=total).astype(np.float32)
+    st, sc, rad = wpa(st0, wp.transform), wpa(sc0, wp.vec3), wpa(rad0)
+    wp.launch(cz.fill_zone_kernel, (n, slots), [
+        new_cell, wp.array(old_cell.astype(np.int32), dtype=int, device=DEV), wp.array(table, dtype=int, device=DEV),
+        wpa(xform, wp.transform), wpa(half, wp.vec3), first, stride, -10.0, 0.01, st, sc, rad,
+    ], device=DEV)
+    exp_t, exp_s, exp_r = st0.copy(), sc0.copy(), rad0.copy()
+    for w in range(n):
+        if ref_cell[w] == old_cell[w]:
+            continue
+        for k in range(slots):
+            i = first + w * stride + k
+            b = table[ref_cell[w], k] if ref_cell[w] >= 0 else -1
+            if b >= 0:
+                exp_t[i], exp_s[i], exp_r[i] = xform[b], half[b], np.linalg.norm(half[b])
+            else:
+                exp_t[i], exp_s[i], exp_r[i] = [0, 0, -10.0, 0, 0, 0, 1], [0.01] * 3, math.sqrt(3) * 0.01
+    np.testing.assert_allclose(st.numpy(), exp_t, rtol=1e-6)
+    np.testing.assert_allclose(sc.numpy(), exp_s, rtol=1e-6)
+    np.testing.assert_allclose(rad.numpy(), exp_r, rtol=1e-5)
+    assert (ref_cell != old_cell).sum() >= 3  # the test moved some worlds and kept others

@@ -25,6 +25,7 @@ from afr_newton.terrain import (
     make_tile,
     overview_png,
     quat_from_axis_angle,
+    quat_multiply,
     quat_to_matrix,
     sample_spawn_points,
     surface_height,
@@ -697,3 +698,41 @@ def test_sample_spawn_points(full_grid):
     assert p.shape == (4, 3)
     lvl, typ = g.tile_at(p[:, :2].double().numpy())
     assert lvl.tolist() == levels.tolist() and typ.tolist() == types.tolist()
+
+
+def test_collision_zones_list_every_box_within_reach_of_any_point_of_a_cell():
+    from afr_newton.terrain.zones import box_footprints, build_collision_zones
+
+    rng = np.random.default_rng(7)
+    k = 300
+    angles = rng.uniform(0, np.pi, size=k)
+    quats = np.stack([np.zeros(k), np.zeros(k), np.sin(angles / 2), np.cos(angles / 2)], axis=1)
+    tilt = rng.uniform(-0.5, 0.5, size=k)  # some boxes tilted about x as well (slopes)
+    qx = np.stack([np.sin(tilt / 2), np.zeros(k), np.zeros(k), np.cos(tilt / 2)], axis=1)
+    quats = np.array([quat_multiply(a, b) for a, b in zip(quats, qx)])
+    boxes = BoxSet(rng.uniform(0, 8, size=(k, 3)), rng.uniform(0.02, 0.5, size=(k, 3)), quats)
+    radius, cell = 0.9, 0.5
+    zones = build_collision_zones(boxes, (0.0, 0.0, 8.0, 8.0), cell_size=cell, radius=radius)
+    # the footprint holds every corner of the box
+    lo, hi = box_footprints(boxes)
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    corners = boxes.centers[:, None] + np.einsum("kij,ckj->kci", quat_to_matrix(boxes.quats),
+                                                 signs[:, None] * boxes.half_extents[None])
+    assert np.all(corners[..., :2] >= lo[:, None] - 1e-9) and np.all(corners[..., :2] <= hi[:, None] + 1e-9)
+    # complete: a point anywhere (even off the grid) sees, in its cell's list, every box whose footprint is
+    # within the radius; sound: no listed box is farther than the radius plus the cell's diagonal
+    pts = rng.uniform(-2.5, 10.5, size=(3000, 2))
+    cells = zones.cell_of(pts)
+    gap = np.maximum(0.0, np.maximum(lo[None] - pts[:, None], pts[:, None] - hi[None]))
+    dist = np.hypot(gap[..., 0], gap[..., 1])  # (points, boxes)
+    outside = cells < 0
+    assert 100 < outside.sum() < len(pts) - 1000
+    assert np.all(dist[outside] > radius)  # no cell: no box within reach either
+    for p in np.flatnonzero(~outside):
+        listed = set(zones.boxes[cells[p]][zones.boxes[cells[p]] >= 0].tolist())
+        assert set(np.flatnonzero(dist[p] <= radius).tolist()) <= listed
+        assert all(dist[p, b] <= radius + cell * np.sqrt(2) + 1e-9 for b in listed)
+    assert zones.slots == max(1, (zones.boxes >= 0).sum(1).max())
+    assert zones.cell_of(np.array([[-50.0, 0.0]]))[0] == -1
+    with pytest.raises(ValueError, match="cell_size"):
+        build_collision_zones(boxes, (0.0, 0.0, 8.0, 8.0), cell_size=0.0, radius=radius)

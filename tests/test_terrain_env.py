@@ -12,12 +12,12 @@ from afr_newton.terrain import quat_to_matrix
 def shape_centers(env) -> np.ndarray:
     """World positions (N, S, 3) of every robot collision shape's centre."""
     m = env.scene.model
-    n, spw = env.num_envs, env.scene.shapes_per_world
+    n, spw, rs = env.num_envs, env.scene.shapes_per_world, env.scene.robot_shapes
     bq = env.state_0.body_q.numpy()
-    sb = m.shape_body.numpy()[: n * spw]
-    st = m.shape_transform.numpy()[: n * spw]
+    sb = m.shape_body.numpy()[: n * spw].reshape(n, spw)[:, :rs].ravel()
+    st = m.shape_transform.numpy()[: n * spw].reshape(n, spw, 7)[:, :rs].reshape(-1, 7)
     rot = quat_to_matrix(bq[sb, 3:7])
-    return (bq[sb, :3] + np.einsum("kij,kj->ki", rot, st[:, :3])).reshape(n, spw, 3)
+    return (bq[sb, :3] + np.einsum("kij,kj->ki", rot, st[:, :3])).reshape(n, rs, 3)
 
 
 def deepest_penetration(env) -> float:
@@ -73,3 +73,42 @@ def test_base_height_is_relative_to_the_terrain_below():
     surface = env.terrain.surface_height(pos[:, :2])
     np.testing.assert_allclose(env.terrain_z.numpy(), surface, atol=2e-3)
     np.testing.assert_allclose(env.info["base_height"].numpy(), pos[:, 2] - surface, atol=2e-3)
+
+
+def test_per_world_collision_zones_give_the_same_physics_as_global_terrain_shapes():
+    """The same worlds on the same grid, once with every box a shared static shape and once with each
+    world's own slots holding the boxes near it: identical trajectories (every contact is found both
+    ways), and the robot never reaches beyond the bound the slots are chosen with."""
+    runs = {}
+    for mode in ("global", "per_world"):
+        cfg = EnvCfg(num_envs=2 * len(TERRAIN_TYPES), device="cpu", seed=5)
+        cfg.terrain = TerrainCfg(types=("all",), num_levels=2, curriculum=False, collision=mode)
+        env = FallRecoveryEnv(cfg)
+        g = torch.Generator().manual_seed(1)
+        traj, reach = [], 0.0
+        for _ in range(40):
+            env.step(torch.randn(env.num_envs, 12, generator=g))
+            traj.append(env.joint_q().copy())
+            c = shape_centers(env) - env.base_pos.numpy()[:, None]
+            reach = max(reach, float(np.linalg.norm(c, axis=-1).max()))
+        runs[mode] = (np.array(traj), env)
+        assert env.check_health()["contact_overflow_substeps"] == 0
+    (tg, eg), (tp, ep) = runs["global"], runs["per_world"]
+    assert ep.scene.zone_slots > 0 and eg.scene.zone_slots == 0
+    assert (ep.scene.model.shape_world.numpy() == -1).sum() == 1  # only the ground plane is shared
+    assert np.isfinite(tg).all()
+    np.testing.assert_allclose(tp, tg, atol=1e-4)
+    assert np.abs(tg[-1] - tg[0]).max() > 0.05  # the robots moved, on and against the boxes
+    assert reach < ep.scene.robot_reach
+    # a world moved onto another cell gets that cell's boxes in its slots
+    zones, sc = ep.scene.zones, ep.scene
+    tall = int(np.argmax(ep.terrain.boxes.half_extents[:, 2]))
+    target = ep.terrain.boxes.centers[tall] + np.array([0.0, 0.0, 1.5])
+    ep.set_pose([3], base_pos=[target], base_quat=[[0, 0, 0, 1]], joint_pos=[ep.spec.q_stand])
+    cell = zones.cell_of(target[:2])
+    listed = zones.boxes[cell][zones.boxes[cell] >= 0]
+    assert tall in listed
+    slots = ep.scene.model.shape_transform.numpy().reshape(-1, 7)[: ep.num_envs * sc.shapes_per_world]
+    slots = slots.reshape(ep.num_envs, sc.shapes_per_world, 7)[3, sc.robot_shapes:]
+    np.testing.assert_allclose(slots[: len(listed), :3], ep.terrain.boxes.centers[listed], atol=1e-5)
+    assert np.all(slots[len(listed):, 2] < -5.0)  # the rest parked below the ground
