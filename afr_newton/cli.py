@@ -77,6 +77,8 @@ def cmd_train(args) -> int:
     if resume_path is not None:
         runner.load(resume_path)
         print(f"resumed from {resume_path} at iteration {runner.iteration}")
+    elif cfg.init_at_random_ep_len:
+        env.randomize_episode_steps(seed=env_cfg.seed)
     lead = dist_info.rank == 0
     if lead:
         run_dir.mkdir(parents=True, exist_ok=True)

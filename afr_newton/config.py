@@ -386,6 +386,9 @@ class TrainCfg:
     ppo: PPOCfg = field(default_factory=PPOCfg)
     iterations: int = 1500
     save_interval: int = 50
+    # legged_gym's habit: a fresh run starts every world at a random step of its first episode, so that
+    # resets (and their cost) are spread over the steps from the start
+    init_at_random_ep_len: bool = True
     log_dir: str = "runs"
     run_name: str = ""
 

@@ -511,6 +511,14 @@ class FallRecoveryEnv:
             self.done.zero_()
         return self.obs_t, self.critic_t
 
+    def randomize_episode_steps(self, seed: int = 0) -> None:
+        """legged_gym's ``init_at_random_ep_len``: spread the worlds' episode counters uniformly over
+        [0, episode_length), so that from the first step on about num_envs / episode_length worlds end
+        per step (the steady state) instead of all of them at once."""
+        g = torch.Generator().manual_seed(int(seed))
+        steps = torch.randint(0, self.max_episode_length, (self.num_envs,), generator=g, dtype=torch.int32)
+        wp.to_torch(self.episode_step).copy_(steps.to(self.torch_device))
+
     def get_observations(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(obs, obs_history, critic_state) of the current step (views)."""
         return self.obs_t, self.history_t, self.critic_t

@@ -4,7 +4,8 @@ For each terrain and world count, back to back on the same card:
   (a) raw physics: the same model, terrain and supine starts; PD + CollisionPipeline + SolverMuJoCo only,
       replaying the action sequence recorded in (b) so the contact load matches (the ceiling);
   (b) the env: ``step()`` with random actions (physics + observation, reward, termination, reset,
-      randomization and height-map kernels), CUDA-graph captured;
+      randomization and height-map kernels), CUDA-graph captured, with the episode counters spread as
+      training starts them (``init_at_random_ep_len``), so that about num_envs / 350 worlds reset per step;
   (c) training: rollout + PPO update (24 steps per env), in env-steps per second of wall time.
 Prints a table with each figure, b/a, c/a, the device memory in use at the peak, and the card's name.
 
@@ -65,6 +66,7 @@ def sync(device: str) -> None:
 
 def time_env(env, actions, device) -> float:
     env.reset()
+    env.randomize_episode_steps()  # steady state: about num_envs / 350 worlds reset on every step
     sync(device)
     t0 = time.perf_counter()
     for a in actions:
@@ -99,6 +101,7 @@ def profile_stages(env, actions, device) -> dict:
     timed(sc.solver, "notify_model_changed", "notify_model_changed")
     timed(env, "_reset_done_worlds", "reset_path")
     env.reset()
+    env.randomize_episode_steps()
     sync(device)
     spent.update({k: 0.0 for k in spent})  # count the steps only, not the reset before them
     t0 = time.perf_counter()
@@ -175,8 +178,9 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
             env.step(actions[k])
     stages = profile_stages(env, actions[: min(steps, 20)], device) if profile else None
 
-    # (c) end-to-end training
+    # (c) end-to-end training, from the steady state of resets as `afr-newton train` starts
     env.reset()
+    env.randomize_episode_steps()
     runner = OnPolicyRunner(env, cfg)
     runner.learn(1)  # warm-up: compiles the update path
     sync(device)

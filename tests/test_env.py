@@ -298,3 +298,21 @@ def test_transfer_robots_slot_in_without_env_changes(robot):
     assert np.all((trunk >= dr.trunk_mass.low + dr.payload.low) & (trunk <= dr.trunk_mass.high + dr.payload.high))
     assert env.check_health()["nonfinite_worlds"] == 0
     assert np.all(env.lowest_clearance() > -0.02)  # resting on the ground, not through it
+
+
+def test_random_initial_episode_steps_spread_the_resets(dr_env):
+    env = dr_env
+    env.reset()
+    env.randomize_episode_steps(seed=3)
+    start = env.info["episode_step"].clone()
+    assert start.min() >= 0 and start.max() < env.max_episode_length
+    assert len(set(start.tolist())) > 40  # 64 worlds, spread over 350 steps
+    last = int(start.max())
+    steps_left = env.max_episode_length - last
+    zero = torch.zeros(env.num_envs, 12)
+    for _ in range(steps_left):
+        _, _, _, done, info = env.step(zero)
+    # exactly the worlds that started latest in their episode timed out now, the others go on
+    np.testing.assert_array_equal(done.numpy(), (start == last).numpy())
+    assert info["time_outs"][done].all()
+    env.reset()
