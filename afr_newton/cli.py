@@ -62,6 +62,10 @@ def cmd_train(args) -> int:
         cfg.save_interval = args.save_interval
         name = args.run_name or f"{args.robot}_{args.variant}_{args.terrain.replace(',', '+')}_s{args.seed}"
         run_dir = Path(args.log_dir) / name
+    from .config import apply_override
+
+    for assignment in args.set or ():
+        apply_override(cfg, assignment)  # a ValueError names the fields that exist
     from . import distributed
 
     dist_info = distributed.from_environment()
@@ -167,6 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--run-name", default="")
     t.add_argument("--resume", default=None, help="a run folder or a model_*.pt to continue from")
     t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--set", action="append", metavar="PATH=VALUE",
+                   help="override any config field, e.g. --set env.reward_params.upright_epsilon=0.5 "
+                        "--set ppo.learning_rate=3e-4 (repeatable)")
     t.add_argument("--distributed", action="store_true",
                    help="data-parallel over torchrun's processes (also implied when WORLD_SIZE > 1)")
     t.set_defaults(func=cmd_train)

@@ -472,3 +472,63 @@ def _has_default(cls) -> bool:
 
 def train_cfg_from_dict(data: dict) -> TrainCfg:
     return _from_dict(TrainCfg, data)
+
+
+# ---------------------------------------------------------------------------------------------------
+# command-line overrides: --set env.reward_params.upright_epsilon=0.5
+# ---------------------------------------------------------------------------------------------------
+
+
+def _parse_like(text: str, current, path: str):
+    """``text`` converted to the type of the field's current value."""
+    if isinstance(current, bool):
+        low = text.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"--set {path}: expected true or false, got {text!r}")
+    if isinstance(current, Range):
+        parts = [p for p in text.split(",") if p.strip()]
+        if len(parts) != 2:
+            raise ValueError(f"--set {path}: a range is written low,high, got {text!r}")
+        return Range(float(parts[0]), float(parts[1]))
+    if isinstance(current, tuple):
+        items = [p.strip() for p in text.split(",") if p.strip()]
+        kind = type(current[0]) if current else str
+        return tuple(_parse_like(p, kind(), path) if kind is not str else p for p in items)
+    try:
+        if isinstance(current, int):
+            return int(text)
+        if isinstance(current, float):
+            return float(text)
+    except ValueError:
+        raise ValueError(f"--set {path}: expected a {type(current).__name__}, got {text!r}") from None
+    if isinstance(current, str):
+        return text
+    raise ValueError(f"--set {path}: fields of type {type(current).__name__} cannot be set from the command line")
+
+
+def apply_override(cfg, assignment: str) -> None:
+    """Set one config field from ``"dotted.path=value"`` (the value parsed as the field's type); the
+    error for an unknown name lists the names that exist there."""
+    if "=" not in assignment:
+        raise ValueError(f"--set expects path=value (e.g. env.reward_params.upright_epsilon=0.5), got {assignment!r}")
+    path, text = assignment.split("=", 1)
+    names = path.strip().split(".")
+    obj = cfg
+    for depth, name in enumerate(names):
+        if not dataclasses.is_dataclass(obj):
+            raise ValueError(f"--set {path}: {'.'.join(names[:depth])} is not a config section")
+        fields = [f.name for f in dataclasses.fields(obj)]
+        if name not in fields:
+            where = ".".join(names[:depth]) or "the top level"
+            raise ValueError(f"--set {path}: no field {name!r} in {where}; its fields are {', '.join(fields)}")
+        if depth == len(names) - 1:
+            current = getattr(obj, name)
+            if dataclasses.is_dataclass(current) and not isinstance(current, Range):
+                raise ValueError(f"--set {path} names a section; set one of its fields "
+                                 f"({', '.join(f.name for f in dataclasses.fields(current))})")
+            setattr(obj, name, _parse_like(text, current, path))
+        else:
+            obj = getattr(obj, name)

@@ -24,9 +24,10 @@ def test_terrain_export(tmp_path):
 def test_train_resume_evaluate(tmp_path, capsys):
     args = ["train", "--device", "cpu", "--terrain", "flat", "--num-envs", "4", "--steps-per-env", "4",
             "--save-interval", "1", "--log-dir", str(tmp_path), "--run-name", "r", "--no-progress"]
-    assert main(args + ["--iterations", "2"]) == 0
+    assert main(args + ["--iterations", "2", "--set", "env.reward_params.upright_epsilon=0.3"]) == 0
     run = tmp_path / "r"
     assert (run / "model_2.pt").exists() and (run / "config.json").exists()
+    assert json.loads((run / "config.json").read_text())["env"]["reward_params"]["upright_epsilon"] == 0.3
     assert main(["train", "--resume", str(run), "--iterations", "3", "--no-progress"]) == 0
     assert "resumed from" in capsys.readouterr().out and (run / "model_3.pt").exists()
     rows = list(csv.DictReader(open(run / "progress.csv")))
@@ -54,5 +55,8 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
     assert main(["train", "--device", "cpu", "--robot", "rover", "--num-envs", "2", "--iterations", "1",
                  "--log-dir", str(tmp_path), "--no-progress"]) == 2
     assert "rover" in capsys.readouterr().err
+    assert main(["train", "--device", "cpu", "--num-envs", "2", "--iterations", "1", "--log-dir", str(tmp_path),
+                 "--no-progress", "--set", "env.reward_params.epsilon=0.5"]) == 2
+    assert "upright_epsilon" in capsys.readouterr().err  # the error lists the fields that exist
     assert main(["evaluate", str(tmp_path / "nope.pt"), "--device", "cpu"]) == 2
     assert "does not exist" in capsys.readouterr().err
