@@ -99,11 +99,19 @@ class DomainRandomization:
     calf_mass: Range | None = field(default_factory=lambda: Range(0.1, 0.8))  # kg, Table II
     # Friction: the paper gives none; legged_gym's default friction_range.
     friction: Range = field(default_factory=lambda: Range(0.5, 1.25))
+    # Our choice (benchmarks/RESULTS.md): the rigid-body draws (link masses, payload, CoM, friction) are
+    # renewed only for worlds that reset on every rigid_body_interval-th policy step; a world that resets
+    # on another step keeps its previous draw for the new episode (gains and motor strength are drawn at
+    # every reset). Every episode still runs on one consistent draw, never changed mid-episode. The
+    # reason is cost: Newton re-derives MuJoCo's mass-dependent constants for all worlds on every
+    # such step, which at 4096 worlds was the whole gap between the env and raw physics. 1 = a fresh
+    # rigid-body draw at every reset.
+    rigid_body_interval: int = 24
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
             r = getattr(self, f.name)
-            if r is not None:
+            if isinstance(r, Range):
                 r.validate(f"DomainRandomization.{f.name}")
         for name in ("trunk_mass", "hip_mass", "thigh_mass", "calf_mass"):
             r = getattr(self, name)
@@ -112,6 +120,10 @@ class DomainRandomization:
         for name in ("kp_factor", "kd_factor", "motor_strength", "friction"):
             if getattr(self, name).low < 0.0:
                 raise ValueError(f"DomainRandomization.{name}: must be >= 0")
+        if isinstance(self.rigid_body_interval, bool) or not isinstance(self.rigid_body_interval, int) \
+                or self.rigid_body_interval < 1:
+            raise ValueError(f"DomainRandomization.rigid_body_interval must be an integer >= 1, "
+                             f"got {self.rigid_body_interval!r}")
 
 
 def randomization_preset(name: str) -> DomainRandomization:

@@ -131,8 +131,11 @@ class FallRecoveryEnv:
             self._allocate()
         self.torch_device = torch.device("cuda", wp.get_device(self.device).ordinal) if self.device.startswith("cuda") else torch.device("cpu")
         self._views()
-        self._graph = None
+        self._graphs: dict[bool, object] = {}  # one CUDA graph per variant: with / without new rigid-body draws
+        self.reset_gated: dict[bool, bool] = {}  # per variant: whether its reset path is a conditional node
         self._use_graph = bool(cfg.use_cuda_graph and self.device.startswith("cuda"))
+        self._steps_taken = 0  # policy steps since construction (host counter; sets the rigid-body cadence)
+        self._rigid_step = True
         # Run the reset path only on steps where a world is done (a conditional graph node on CUDA). If the
         # driver cannot capture that, the graph falls back to running it every step (masked, same result).
         self._gate_resets = True
@@ -370,9 +373,12 @@ class FallRecoveryEnv:
             self.foot_contact, self.trunk_contact,
         ])
 
-    def _reset_worlds(self, mask: wp.array, *, curriculum: bool = True) -> None:
+    def _reset_worlds(self, mask: wp.array, *, curriculum: bool = True, rigid: bool = True) -> None:
         """Reset the worlds whose ``mask`` is set (int per world); ``self.world_mask`` must match.
-        With ``curriculum`` the level moves by the episode's outcome (not at the very first reset)."""
+        With ``curriculum`` the level moves by the episode's outcome (not at the very first reset).
+        With ``rigid`` the worlds also get new rigid-body draws (masses, CoM, friction) written into the
+        model, and MuJoCo's mass-dependent constants are re-derived; without, they keep their last ones
+        (``DomainRandomization.rigid_body_interval``)."""
         sc, cfg = self.scene, self.cfg
         n, m = self.num_envs, sc.model
         seed = int(cfg.seed)
@@ -380,18 +386,20 @@ class FallRecoveryEnv:
             mask, self.success, self.valid, int(cfg.terrain.curriculum and curriculum), self.terrain.num_levels, seed, self.episode_index, self.levels,
         ])
         self._launch(randomization.sample_randomization_kernel, n, [
-            mask, seed, self.episode_index, self.ranges, self.nominal_masses,
+            mask, seed, self.episode_index, self.ranges, self.nominal_masses, int(rigid),
             self.masses, self.link_masses, self.gain_factors, self.com_offset, self.friction,
         ])
-        self._launch(randomization.apply_randomization_kernel, (n, sc.bodies_per_world), [
-            mask, sc.bodies_per_world, self.body_group, self.nominal_body_mass, self.nominal_body_inertia,
-            self.nominal_body_com, self.link_masses, self.com_offset,
-            m.body_mass, m.body_inv_mass, m.body_inertia, m.body_inv_inertia, m.body_com,
-        ])
-        self._launch(randomization.apply_friction_kernel, (n, sc.robot_shapes), [
-            mask, sc.shapes_per_world, sc.first_robot_shape, self.friction, m.shape_material_mu,
-        ])
-        sc.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
+        if rigid:
+            self._launch(randomization.apply_randomization_kernel, (n, sc.bodies_per_world), [
+                mask, sc.bodies_per_world, self.body_group, self.nominal_body_mass, self.nominal_body_inertia,
+                self.nominal_body_com, self.link_masses, self.com_offset,
+                m.body_mass, m.body_inv_mass, m.body_inertia, m.body_inv_inertia, m.body_com,
+            ])
+            self._launch(randomization.apply_friction_kernel, (n, sc.robot_shapes), [
+                mask, sc.shapes_per_world, sc.first_robot_shape, self.friction, m.shape_material_mu,
+            ])
+            sc.solver.notify_model_changed(
+                newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
         r = cfg.reset
         self._launch(resets.sample_pose_kernel, n, [
             mask, seed, self.episode_index, self.levels, self.types, self.spawn_points, self.q_init,
@@ -445,7 +453,12 @@ class FallRecoveryEnv:
         self._launch(collision_zones.commit_zone_kernel, n, [self.zone_new_cell, self.zone_cell])
 
     def _reset_done_worlds(self) -> None:
-        self._reset_worlds(self.done)
+        self._reset_worlds(self.done, rigid=self._rigid_step)
+
+    def _rigid_draw_due(self) -> bool:
+        """Whether this policy step renews the rigid-body draws of the worlds that reset on it (a host
+        counter: no device read)."""
+        return self._steps_taken % self.cfg.randomization.rigid_body_interval == 0
 
     def _clearance(self, mask: wp.array) -> None:
         """Lowest robot-terrain gap per masked world into ``self.clearance`` (which must start large)."""
@@ -545,12 +558,14 @@ class FallRecoveryEnv:
                 wp.get_stream().wait_stream(torch_stream)
             else:
                 self.actions_in_t.copy_(actions)
-            if self._use_graph and self._graph is None:
+            self._rigid_step = self._rigid_draw_due()
+            if self._use_graph and self._rigid_step not in self._graphs:
                 self._capture()  # its warm-up is this call's step
             elif self._use_graph:
-                wp.capture_launch(self._graph)
+                wp.capture_launch(self._graphs[self._rigid_step])
             else:
                 self._step_device()
+            self._steps_taken += 1
             if self.torch_device.type == "cuda":
                 torch_stream.wait_stream(wp.get_stream())
         info = dict(self.info)
@@ -561,7 +576,9 @@ class FallRecoveryEnv:
 
     def _capture(self) -> None:
         """Take one real step without a graph (compiles kernels, lets the solver allocate), then record
-        the step as a CUDA graph for the next calls."""
+        this step's variant (``self._rigid_step``) as a CUDA graph for the next calls."""
+        variant = self._rigid_step
+        self._gate_resets = True
         self._step_device()
         snapshot = self.state_dict()  # recording a graph launches nothing, but keep the env exactly as it is
         for gate in (True, False):
@@ -569,13 +586,16 @@ class FallRecoveryEnv:
             try:
                 with wp.ScopedCapture(device=self.device) as capture:
                     self._step_device()
-                self._graph = capture.graph
+                self._graphs[variant] = capture.graph
+                self.reset_gated[variant] = gate
+                self._gate_resets = True
                 return
             except Exception as exc:  # pragma: no cover - depends on the device and driver
                 self.load_state_dict(snapshot)
                 what = "with the reset path as a conditional node" if gate else "at all"
                 warnings.warn(f"CUDA graph capture failed {what} ({exc})", stacklevel=2)
         self._use_graph = False  # step without a graph
+        self._gate_resets = True
 
     def check_health(self, *, raise_on_overflow: bool = True) -> dict:
         """Read the device counters once (one host sync) and raise on contact-buffer overflow."""
@@ -656,6 +676,7 @@ class FallRecoveryEnv:
         data = self.scene.solver.mjw_data
         out["solver/qacc_warmstart"] = t(data.qacc_warmstart)
         out["meta/num_envs"] = torch.tensor(self.num_envs)
+        out["meta/steps_taken"] = torch.tensor(self._steps_taken)
         return out
 
     def load_state_dict(self, data: dict) -> None:
@@ -675,6 +696,8 @@ class FallRecoveryEnv:
             for k in ("joint_q", "joint_qd", "body_q", "body_qd"):
                 put(getattr(self.state_0, k), data[f"state/{k}"])
             put(self.scene.solver.mjw_data.qacc_warmstart, data["solver/qacc_warmstart"])
+            if "meta/steps_taken" in data:  # the rigid-body cadence goes on where it was
+                self._steps_taken = int(data["meta/steps_taken"])
             self.scene.solver.notify_model_changed(
                 newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
             self._gather()

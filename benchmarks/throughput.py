@@ -121,8 +121,10 @@ def profile_stages(env, actions, device) -> dict:
 
 
 def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, ablate_notify: bool = False,
-              profile: bool = False, collision: str | None = None) -> dict:
+              profile: bool = False, collision: str | None = None, rigid_body_interval: int | None = None) -> dict:
     cfg = TrainCfg()
+    if rigid_body_interval is not None:
+        cfg.env.randomization.rigid_body_interval = rigid_body_interval
     cfg.env.num_envs = n
     cfg.env.device = device
     cfg.env.terrain = TerrainCfg(types=(terrain,))
@@ -168,12 +170,12 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
     if ablate_notify:  # profile aid: the env step without re-deriving MuJoCo's mass-dependent constants
         notify = env.scene.solver.notify_model_changed
         env.scene.solver.notify_model_changed = lambda flags: None
-        env._graph = None
+        env._graphs.clear()
         for k in range(2):
             env.step(actions[k])
         no_notify_s = time_env(env, actions, device)
         del env.scene.solver.notify_model_changed  # the class method shows through again
-        env._graph = None
+        env._graphs.clear()
         for k in range(2):
             env.step(actions[k])
     stages = profile_stages(env, actions[: min(steps, 20)], device) if profile else None
@@ -205,7 +207,8 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
         "contact_overflow_substeps": health["contact_overflow_substeps"],
         "solver_overflow": health["solver_overflow_world_substeps"],
         "nonfinite_worlds": health["nonfinite_worlds"],
-        "graph": bool(env._use_graph), "reset_gated": bool(env._gate_resets),
+        "graph": bool(env._use_graph), "reset_gated": {str(k): v for k, v in env.reset_gated.items()},
+        "rigid_body_interval": cfg.env.randomization.rigid_body_interval,
     }
     if stages is not None:
         out["stage_ms_per_step"] = {k: 1e3 * v for k, v in stages.items()}
@@ -244,6 +247,8 @@ def main() -> None:
     p.add_argument("--out", default=None, help="JSON file for the rows (rewritten after every row)")
     p.add_argument("--ablate-notify", action="store_true", help="also time the env step without notify_model_changed")
     p.add_argument("--profile", action="store_true", help="also time collision, solver, reset path and our kernels")
+    p.add_argument("--rigid-body-interval", type=int, default=None,
+                   help="DomainRandomization.rigid_body_interval (default: the config's; 1 = new masses at every reset)")
     p.add_argument("--in-process", action="store_true",
                    help="run every row in this process (default: one subprocess per row, so that each row's "
                         "memory figure is its own and a failing row does not stop the others)")
@@ -253,14 +258,16 @@ def main() -> None:
     combos = [(t, c, n) for t in args.terrain for c in args.collision for n in args.num_envs]
     if args.row_json is not None:  # child: exactly one row
         (t, c, n), = combos
-        r = bench_one(t, n, args.device, args.steps, args.train_iters, args.ablate_notify, args.profile, c)
+        r = bench_one(t, n, args.device, args.steps, args.train_iters, args.ablate_notify, args.profile, c,
+                      args.rigid_body_interval)
         with open(args.row_json, "w") as f:
             json.dump(r, f)
         return
     rows = []
     for t, c, n in combos:
         if args.in_process:
-            r = bench_one(t, n, args.device, args.steps, args.train_iters, args.ablate_notify, args.profile, c)
+            r = bench_one(t, n, args.device, args.steps, args.train_iters, args.ablate_notify, args.profile, c,
+                          args.rigid_body_interval)
         else:
             r = run_child(args, t, c, n)
         rows.append(r)
@@ -280,6 +287,8 @@ def run_child(args, terrain: str, collision: str | None, n: int) -> dict:
         if collision is not None:
             cmd += ["--collision", collision]
         cmd += ["--ablate-notify"] * args.ablate_notify + ["--profile"] * args.profile
+        if args.rigid_body_interval is not None:
+            cmd += ["--rigid-body-interval", str(args.rigid_body_interval)]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0 or not os.path.exists(path):
             lines = (proc.stderr or proc.stdout).strip().splitlines()

@@ -316,3 +316,39 @@ def test_random_initial_episode_steps_spread_the_resets(dr_env):
     np.testing.assert_array_equal(done.numpy(), (start == last).numpy())
     assert info["time_outs"][done].all()
     env.reset()
+
+
+def test_rigid_body_draws_renew_only_on_their_steps():
+    """With rigid_body_interval = 3, a world that resets on step 0, 3, ... gets new masses / CoM /
+    friction (in eta and in the Newton model alike); one that resets on another step keeps its draw and
+    gets only new gains."""
+    import warp as wp
+
+    cfg = flat_cfg(6)
+    cfg.randomization = dataclasses.replace(cfg.randomization, rigid_body_interval=3)
+    env = FallRecoveryEnv(cfg)
+    episode_step = wp.to_torch(env.episode_step)
+    gains = wp.to_torch(env.gain_factors)
+    group = env.scene.body_group
+    bpw = env.scene.bodies_per_world
+    zero = torch.zeros(env.num_envs, 12)
+    renewed = []
+    for step in range(6):
+        w = step % env.num_envs
+        due = env._steps_taken % 3 == 0
+        m0, g0 = env.info["masses"].clone(), gains.clone()
+        mu0 = env.scene.model.shape_material_mu.numpy().copy()
+        episode_step[w] = env.max_episode_length - 1  # world w times out on this step
+        _, _, _, done, info = env.step(zero)
+        assert done.nonzero().flatten().tolist() == [w]
+        changed = not torch.allclose(info["masses"][w], m0[w])
+        renewed.append(changed)
+        assert changed == due
+        assert (env.scene.model.shape_material_mu.numpy() != mu0).any() == due
+        assert not torch.allclose(gains[w], g0[w])  # gains are drawn at every reset
+        others = torch.arange(env.num_envs) != w
+        assert torch.equal(info["masses"][others], m0[others]) and torch.equal(gains[others], g0[others])
+        # the model simulates what eta says: trunk body mass = eta's trunk + payload
+        body_mass = env.scene.model.body_mass.numpy().reshape(env.num_envs, bpw)
+        np.testing.assert_allclose(body_mass[w, group == 0].sum(), info["masses"][w, 0].item(), rtol=1e-5)
+    assert renewed == [True, False, False, True, False, False]

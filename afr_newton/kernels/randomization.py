@@ -43,6 +43,7 @@ def sample_randomization_kernel(
     episode_index: wp.array[int],
     ranges: RandomizationRanges,
     nominal_masses: wp.vec4,
+    rigid: int,
     # outputs
     masses: wp.array2d[float],
     link_masses: wp.array2d[float],
@@ -52,7 +53,9 @@ def sample_randomization_kernel(
 ):
     """Draw a world's parameters. ``masses`` (eta's m) = [trunk + payload, hip, thigh, calf] [kg];
     ``link_masses`` = the simulated mass per link group (the trunk with its payload); gains per leg
-    (kp, kd, strength) x 4; CoM offset [m]; friction coefficient."""
+    (kp, kd, strength) x 4; CoM offset [m]; friction coefficient. With ``rigid == 0`` only the gains are
+    written (the rigid-body draws of the world's last episode stay); the same random numbers are drawn
+    either way."""
     w = wp.tid()
     if mask[w] == 0:
         return
@@ -74,20 +77,24 @@ def sample_randomization_kernel(
         thigh = th
     if ranges.use_calf != 0:
         calf = c
-    masses[w, 0] = trunk + payload
-    masses[w, 1] = hip
-    masses[w, 2] = thigh
-    masses[w, 3] = calf
-    link_masses[w, 0] = trunk + payload
-    link_masses[w, 1] = hip
-    link_masses[w, 2] = thigh
-    link_masses[w, 3] = calf
+    if rigid != 0:
+        masses[w, 0] = trunk + payload
+        masses[w, 1] = hip
+        masses[w, 2] = thigh
+        masses[w, 3] = calf
+        link_masses[w, 0] = trunk + payload
+        link_masses[w, 1] = hip
+        link_masses[w, 2] = thigh
+        link_masses[w, 3] = calf
     for leg in range(4):
         gain_factors[w, 3 * leg + 0] = lerp_range(wp.randf(rng), ranges.kp_factor)
         gain_factors[w, 3 * leg + 1] = lerp_range(wp.randf(rng), ranges.kd_factor)
         gain_factors[w, 3 * leg + 2] = lerp_range(wp.randf(rng), ranges.motor_strength)
-    com_offset[w] = wp.vec3(lerp_range(wp.randf(rng), ranges.com_shift), lerp_range(wp.randf(rng), ranges.com_shift), lerp_range(wp.randf(rng), ranges.com_shift))
-    friction[w] = lerp_range(wp.randf(rng), ranges.friction)
+    com = wp.vec3(lerp_range(wp.randf(rng), ranges.com_shift), lerp_range(wp.randf(rng), ranges.com_shift), lerp_range(wp.randf(rng), ranges.com_shift))
+    mu = lerp_range(wp.randf(rng), ranges.friction)
+    if rigid != 0:
+        com_offset[w] = com
+        friction[w] = mu
 
 
 @wp.kernel
