@@ -12,6 +12,7 @@ Complex Terrains" (``../shared/paper/afr-paper.tex``).
 from __future__ import annotations
 
 import dataclasses
+import typing
 from dataclasses import dataclass, field
 
 # ---------------------------------------------------------------------------------------------------
@@ -100,9 +101,9 @@ class DomainRandomization:
     # Friction: the paper gives none; legged_gym's default friction_range.
     friction: Range = field(default_factory=lambda: Range(0.5, 1.25))
     # Our choice (benchmarks/RESULTS.md): the rigid-body draws (link masses, payload, CoM, friction) are
-    # renewed only for worlds that reset on every rigid_body_interval-th policy step; a world that resets
-    # on another step keeps its previous draw for the new episode (gains and motor strength are drawn at
-    # every reset). Every episode still runs on one consistent draw, never changed mid-episode. The
+    # renewed only for worlds that reset on one policy step in rigid_body_interval (pseudo-randomly
+    # chosen steps, env.rigid_draw_due); a world that resets on another step keeps its previous draw for
+    # the new episode (gains and motor strength are drawn at every reset). Every episode still runs on one consistent draw, never changed mid-episode. The
     # reason is cost: Newton re-derives MuJoCo's mass-dependent constants for all worlds on every
     # such step, which at 4096 worlds was the whole gap between the env and raw physics. 1 = a fresh
     # rigid-body draw at every reset.
@@ -471,6 +472,8 @@ def _from_dict(cls, data):
         elif isinstance(value, list):
             value = tuple(value)
         kwargs[key] = value
+    if cls is DomainRandomization and "rigid_body_interval" not in data:
+        kwargs["rigid_body_interval"] = 1  # saved before the option existed: new draws at every reset, as then
     return cls(**kwargs)
 
 
@@ -541,6 +544,15 @@ def apply_override(cfg, assignment: str) -> None:
             if dataclasses.is_dataclass(current) and not isinstance(current, Range):
                 raise ValueError(f"--set {path} names a section; set one of its fields "
                                  f"({', '.join(f.name for f in dataclasses.fields(current))})")
-            setattr(obj, name, _parse_like(text, current, path))
+            hint = typing.get_type_hints(type(obj))[name]
+            options = [a for a in typing.get_args(hint) if a is not type(None)]
+            if text.strip().lower() == "none" and type(None) in typing.get_args(hint):
+                setattr(obj, name, None)  # an optional field switched off (e.g. a mass range kept nominal)
+            elif current is None:  # parse as the type the field holds when it is set
+                kind = options[0] if options else str
+                example = Range(0.0, 0.0) if kind is Range else kind()
+                setattr(obj, name, _parse_like(text, example, path))
+            else:
+                setattr(obj, name, _parse_like(text, current, path))
         else:
             obj = getattr(obj, name)

@@ -217,6 +217,7 @@ class FallRecoveryEnv:
         self.episode_sums = z(n, len(REWARD_TERMS))
         self.final_sums = z(n, len(REWARD_TERMS))
         self.episode_step = z(n, dtype=int)
+        self.episode_start = z(n, dtype=int)  # > 0 only in a first episode started part-way (init_at_random_ep_len)
         self.stand_count = z(n, dtype=int)
         self.stand_start = z(n, dtype=int)
         self.success = z(n, dtype=int)
@@ -383,7 +384,8 @@ class FallRecoveryEnv:
         n, m = self.num_envs, sc.model
         seed = int(cfg.seed)
         self._launch(resets.curriculum_kernel, n, [
-            mask, self.success, self.valid, int(cfg.terrain.curriculum and curriculum), self.terrain.num_levels, seed, self.episode_index, self.levels,
+            mask, self.success, self.valid, int(cfg.terrain.curriculum and curriculum), self.terrain.num_levels, seed,
+            self.episode_index, self.episode_start, self.levels,
         ])
         self._launch(randomization.sample_randomization_kernel, n, [
             mask, seed, self.episode_index, self.ranges, self.nominal_masses, int(rigid),
@@ -422,7 +424,7 @@ class FallRecoveryEnv:
         n = self.num_envs
         self._launch(resets.clear_episode_kernel, n, [
             mask, self.episode_step, self.stand_count, self.actions, self.actions_prev, self.actions_prev2,
-            self.episode_sums, self.episode_index,
+            self.episode_sums, self.episode_index, self.episode_start,
         ])
         self._launch(_zero_masked_contacts_kernel, n, [mask, self.foot_force, self.foot_contact, self.trunk_contact])
 
@@ -456,9 +458,9 @@ class FallRecoveryEnv:
         self._reset_worlds(self.done, rigid=self._rigid_step)
 
     def _rigid_draw_due(self) -> bool:
-        """Whether this policy step renews the rigid-body draws of the worlds that reset on it (a host
-        counter: no device read)."""
-        return self._steps_taken % self.cfg.randomization.rigid_body_interval == 0
+        """Whether this policy step renews the rigid-body draws of the worlds that reset on it (host
+        side: no device read)."""
+        return rigid_draw_due(self.cfg.seed, self._steps_taken, self.cfg.randomization.rigid_body_interval)
 
     def _clearance(self, mask: wp.array) -> None:
         """Lowest robot-terrain gap per masked world into ``self.clearance`` (which must start large)."""
@@ -482,7 +484,7 @@ class FallRecoveryEnv:
         self._launch(terminations.termination_kernel, n, [
             self.gravity_b, self.base_height, self.trunk_contact, self.base_lin_vel, self.base_ang_vel,
             self.nonfinite, sc.max_gravity_z, sc.min_height_fraction * self.spec.nominal_height,
-            sc.max_lin_speed, sc.max_ang_speed, sc.hold_steps, cfg.episode_length, cfg.policy_dt,
+            sc.max_lin_speed, sc.max_ang_speed, sc.hold_steps, cfg.episode_length, cfg.policy_dt, self.episode_start,
             self.episode_step, self.stand_count, self.stand_start, self.success, self.time_out, self.done,
             self.recovery_time,
         ])
@@ -527,10 +529,12 @@ class FallRecoveryEnv:
     def randomize_episode_steps(self, seed: int = 0) -> None:
         """legged_gym's ``init_at_random_ep_len``: spread the worlds' episode counters uniformly over
         [0, episode_length), so that from the first step on about num_envs / episode_length worlds end
-        per step (the steady state) instead of all of them at once."""
+        per step (the steady state) instead of all of them at once. These shortened first episodes
+        count their recovery time from their start step, and a failed one leaves the curriculum level."""
         g = torch.Generator().manual_seed(int(seed))
         steps = torch.randint(0, self.max_episode_length, (self.num_envs,), generator=g, dtype=torch.int32)
         wp.to_torch(self.episode_step).copy_(steps.to(self.torch_device))
+        wp.to_torch(self.episode_start).copy_(steps.to(self.torch_device))  # recovery time counts from here
 
     def get_observations(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(obs, obs_history, critic_state) of the current step (views)."""
@@ -658,7 +662,7 @@ class FallRecoveryEnv:
     # checkpointing ---------------------------------------------------------------------------------
     _STATE_ARRAYS = (
         "actions", "actions_prev", "actions_prev2", "qd_prev", "history", "episode_step", "stand_count",
-        "stand_start", "episode_index", "levels", "types", "masses", "link_masses", "gain_factors", "com_offset",
+        "stand_start", "episode_start", "episode_index", "levels", "types", "masses", "link_masses", "gain_factors", "com_offset",
         "friction", "episode_sums", "final_sums", "obs", "critic", "heights", "success", "time_out", "done",
         "recovery_time", "counters", "nonfinite_actions", "foot_force", "foot_contact", "trunk_contact",
         "trunk_force", "torques",
@@ -690,6 +694,9 @@ class FallRecoveryEnv:
             dst.assign(wp.array(src, dtype=dst.dtype, device=self.device))
         with wp.ScopedDevice(self.device):
             for k in self._STATE_ARRAYS:
+                if k == "episode_start" and f"env/{k}" not in data:  # saved before it existed
+                    self.episode_start.zero_()
+                    continue
                 put(getattr(self, k), data[f"env/{k}"])
             for k in self._MODEL_ARRAYS:
                 put(getattr(self.scene.model, k), data[f"model/{k}"])
@@ -711,6 +718,22 @@ class FallRecoveryEnv:
 
     def body_q(self) -> np.ndarray:
         return self.state_0.body_q.numpy().reshape(self.num_envs, self.scene.bodies_per_world, 7)
+
+
+def rigid_draw_due(seed: int, step: int, interval: int) -> bool:
+    """Pseudo-random choice of 1 policy step in ``interval`` (on average) for the rigid-body draws.
+    Not ``step % interval``: episodes end every 350 steps when all time out, and a fixed stride shares
+    factors with that period (350 and 24 are both even: worlds resetting on odd steps would never be
+    redrawn). A hash of (seed, step) is independent of any episode period and deterministic on resume."""
+    if interval <= 1:
+        return True
+    x = (int(seed) * 0x9E3779B97F4A7C15 + int(step) * 0xBF58476D1CE4E5B9 + 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    x ^= x >> 30
+    x = (x * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+    x ^= x >> 27
+    x = (x * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    x ^= x >> 31
+    return x % interval == 0
 
 
 @wp.kernel

@@ -133,8 +133,10 @@ def robot_reach(builder: newton.ModelBuilder) -> float:
     for j in range(len(builder.joint_parent)):  # Newton orders joints parent before child
         parent, child = builder.joint_parent[j], builder.joint_child[j]
         base = reach[parent] if parent >= 0 else 0.0
-        offset = 0.0 if parent < 0 else (float(np.linalg.norm(np.asarray(builder.joint_X_p[j])[:3]))
-                                         + float(np.linalg.norm(np.asarray(builder.joint_X_c[j])[:3])))
+        # the root joint's parent frame is the base position itself (joint_q[0:3]); its child offset counts
+        offset = float(np.linalg.norm(np.asarray(builder.joint_X_c[j])[:3]))
+        if parent >= 0:
+            offset += float(np.linalg.norm(np.asarray(builder.joint_X_p[j])[:3]))
         reach[child] = base + offset
         done[child] = True
     if not done.all():

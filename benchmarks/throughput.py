@@ -64,6 +64,17 @@ def sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
+def warm_graphs(env, actions) -> None:
+    """Step until the env has compiled and recorded every CUDA graph variant it uses (with and without
+    new rigid-body draws), so that no capture happens inside a timed loop."""
+    want = 2 if env.cfg.randomization.rigid_body_interval > 1 else 1
+    k = 0
+    env.step(actions[0])
+    while env._use_graph and len(env._graphs) < want and k < 50 * env.cfg.randomization.rigid_body_interval:
+        k += 1
+        env.step(actions[k % len(actions)])
+
+
 def time_env(env, actions, device) -> float:
     env.reset()
     env.randomize_episode_steps()  # steady state: about num_envs / 350 worlds reset on every step
@@ -108,7 +119,9 @@ def profile_stages(env, actions, device) -> dict:
     with wp.ScopedDevice(env.device):
         for a in actions:
             env.actions_in_t.copy_(a)
+            env._rigid_step = env._rigid_draw_due()  # what step() decides, without its graph
             env._step_device()
+            env._steps_taken += 1
     sync(device)
     total = time.perf_counter() - t0
     for (obj, name) in originals:
@@ -136,22 +149,29 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
     g = torch.Generator(device=env.torch_device).manual_seed(0)
     actions = [torch.randn(n, 12, generator=g, device=env.torch_device) for _ in range(steps)]
     # (b) env.step, after a warm-up that compiles and captures the graph
-    for k in range(3):
-        env.step(actions[k])
+    warm_graphs(env, actions)
     sync(device)
     env_s = time_env(env, actions, device)
     mem_env = used_memory_gb(device)
     health = env.check_health(raise_on_overflow=False)
 
-    # (a) raw physics on the same model and starts, replaying the same actions
+    # (a) raw physics on the same model and starts, replaying the same actions; with per-world terrain
+    # zones it refreshes them as the env does (the terrain the robots collide with must follow them)
+    def physics_step():
+        env._physics()
+        if env.scene.zones is not None:
+            env._gather()
+            env._refresh_collision_zones()
+
     env.reset()
     sync(device)
     graph = None
     if env._use_graph:
         wp.copy(env.actions, wp.from_torch(actions[0]))
-        env._physics()  # warm-up
-        with wp.ScopedCapture(device=device) as cap:
-            env._physics()
+        with wp.ScopedDevice(env.device):
+            physics_step()  # warm-up
+            with wp.ScopedCapture(device=device) as cap:
+                physics_step()
         graph = cap.graph
         env.reset()
     sync(device)
@@ -162,7 +182,8 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
         if graph is not None:
             wp.capture_launch(graph)
         else:
-            env._physics()
+            with wp.ScopedDevice(env.device):
+                physics_step()
     sync(device)
     phys_s = time.perf_counter() - t0
 
@@ -171,13 +192,11 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
         notify = env.scene.solver.notify_model_changed
         env.scene.solver.notify_model_changed = lambda flags: None
         env._graphs.clear()
-        for k in range(2):
-            env.step(actions[k])
+        warm_graphs(env, actions)
         no_notify_s = time_env(env, actions, device)
         del env.scene.solver.notify_model_changed  # the class method shows through again
         env._graphs.clear()
-        for k in range(2):
-            env.step(actions[k])
+        warm_graphs(env, actions)
     stages = profile_stages(env, actions[: min(steps, 20)], device) if profile else None
 
     # (c) end-to-end training, from the steady state of resets as `afr-newton train` starts

@@ -11,7 +11,6 @@ from conftest import flat_cfg
 from afr_newton.config import EnvCfg, Range, TerrainCfg
 from afr_newton.env import ContactOverflowError, FallRecoveryEnv
 from afr_newton.kernels.observations import CRITIC_DIM, OBS_DIM
-from afr_newton.scene import TERRAIN_FRICTION
 
 ETA = slice(OBS_DIM, OBS_DIM + 36)
 
@@ -166,7 +165,6 @@ def test_randomization_spans_table2_and_is_in_the_model(dr_env):
     rs = env.scene.robot_shapes
     mu = model.shape_material_mu.numpy()[: 64 * spw].reshape(64, spw)
     np.testing.assert_allclose(mu[:, :rs], np.repeat(last["mu"].numpy()[:, None], rs, 1), rtol=1e-6)
-    np.testing.assert_allclose(mu[:, rs:], TERRAIN_FRICTION)  # terrain slots (if any) keep the terrain's
     com = model.body_com.numpy().reshape(64, bpw, 3)[:, group == 0][:, 0]
     np.testing.assert_allclose(com - env.nominal_body_com.numpy()[group == 0][0], last["com"].numpy(), atol=1e-6)
 
@@ -315,14 +313,21 @@ def test_random_initial_episode_steps_spread_the_resets(dr_env):
     # exactly the worlds that started latest in their episode timed out now, the others go on
     np.testing.assert_array_equal(done.numpy(), (start == last).numpy())
     assert info["time_outs"][done].all()
+    # their next episodes are whole again; the others still count from where they started
+    import warp as wp
+
+    first = wp.to_torch(env.episode_start)
+    assert (first[done] == 0).all() and torch.equal(first[~done], start[~done].to(first.dtype))
     env.reset()
 
 
 def test_rigid_body_draws_renew_only_on_their_steps():
-    """With rigid_body_interval = 3, a world that resets on step 0, 3, ... gets new masses / CoM /
-    friction (in eta and in the Newton model alike); one that resets on another step keeps its draw and
-    gets only new gains."""
+    """With rigid_body_interval = 3, a world that resets on a draw step gets new masses / CoM / friction
+    (in eta and in the Newton model alike); one that resets on another step keeps its draw and gets only
+    new gains."""
     import warp as wp
+
+    from afr_newton.env import rigid_draw_due
 
     cfg = flat_cfg(6)
     cfg.randomization = dataclasses.replace(cfg.randomization, rigid_body_interval=3)
@@ -332,10 +337,9 @@ def test_rigid_body_draws_renew_only_on_their_steps():
     group = env.scene.body_group
     bpw = env.scene.bodies_per_world
     zero = torch.zeros(env.num_envs, 12)
-    renewed = []
-    for step in range(6):
+    renewed, first = [], env._steps_taken
+    for step in range(12):
         w = step % env.num_envs
-        due = env._steps_taken % 3 == 0
         m0, g0 = env.info["masses"].clone(), gains.clone()
         mu0 = env.scene.model.shape_material_mu.numpy().copy()
         episode_step[w] = env.max_episode_length - 1  # world w times out on this step
@@ -343,12 +347,24 @@ def test_rigid_body_draws_renew_only_on_their_steps():
         assert done.nonzero().flatten().tolist() == [w]
         changed = not torch.allclose(info["masses"][w], m0[w])
         renewed.append(changed)
-        assert changed == due
-        assert (env.scene.model.shape_material_mu.numpy() != mu0).any() == due
+        assert (env.scene.model.shape_material_mu.numpy() != mu0).any() == changed
         assert not torch.allclose(gains[w], g0[w])  # gains are drawn at every reset
         others = torch.arange(env.num_envs) != w
         assert torch.equal(info["masses"][others], m0[others]) and torch.equal(gains[others], g0[others])
         # the model simulates what eta says: trunk body mass = eta's trunk + payload
         body_mass = env.scene.model.body_mass.numpy().reshape(env.num_envs, bpw)
         np.testing.assert_allclose(body_mass[w, group == 0].sum(), info["masses"][w, 0].item(), rtol=1e-5)
-    assert renewed == [True, False, False, True, False, False]
+    assert renewed == [rigid_draw_due(cfg.seed, first + k, 3) for k in range(12)]
+    assert any(renewed) and not all(renewed)
+
+
+def test_rigid_draw_steps_do_not_lock_onto_the_episode_period():
+    """All worlds timing out every 350 steps, at every phase: each one is redrawn now and then (a fixed
+    stride of 24 would never redraw the worlds on odd phases), about one reset in 24."""
+    from afr_newton.env import rigid_draw_due
+
+    due = np.array([rigid_draw_due(0, k, 24) for k in range(350 * 200)])
+    per_phase = due.reshape(200, 350).sum(axis=0)  # draws seen by a world of each phase in 200 episodes
+    assert per_phase.min() >= 1
+    assert abs(due.mean() - 1 / 24) < 0.004
+    assert all(rigid_draw_due(5, k, 1) for k in range(50))

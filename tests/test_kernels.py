@@ -222,10 +222,13 @@ def test_process_actions_zeroes_and_counts_nonfinite():
 # ------------------------------------------------------------------------------------------------
 
 
-def run_termination(stable_seq, hold=5, length=20):
-    """Drive one world through a sequence of stable/unstable steps; return per-step (success, timeout, rt)."""
+def run_termination(stable_seq, hold=5, length=20, start=0):
+    """Drive one world through a sequence of stable/unstable steps; return per-step (success, timeout, rt).
+    ``start``: the episode began part-way, at that step."""
     out = []
     bufs = [wp.zeros(1, dtype=int, device=DEV) for _ in range(6)]
+    bufs[0].fill_(start)
+    first = wp.array([start], dtype=int, device=DEV)
     rt = wp.zeros(1, dtype=float, device=DEV)
     for s in stable_seq:
         g = [0.0, 0.0, -1.0] if s else [0.0, 0.0, 1.0]
@@ -234,7 +237,7 @@ def run_termination(stable_seq, hold=5, length=20):
             dim=1,
             inputs=[wpa([g], wp.vec3), wpa([0.33]), wpa([0.0]), wpa([[0.0, 0.0, 0.0]], wp.vec3),
                     wpa([[0.0, 0.0, 0.0]], wp.vec3), wp.zeros(1, dtype=int, device=DEV), -0.95, 0.26, 0.3, 0.5,
-                    hold, length, 0.02, *bufs, rt],
+                    hold, length, 0.02, first, *bufs, rt],
             device=DEV,
         )
         out.append((int(bufs[3].numpy()[0]), int(bufs[4].numpy()[0]), float(rt.numpy()[0])))
@@ -249,6 +252,12 @@ def test_termination_success_after_hold_and_recovery_time():
     out = run_termination([1, 1, 1, 0, 1, 1, 1, 1, 1])
     assert [o[0] for o in out].index(1) == 8
     assert math.isclose(out[8][2], 4 * 0.02, rel_tol=1e-6)
+    # a first episode that started part-way at step 12: stable from its first step -> recovery time 0,
+    # and it times out at the same episode length as every other
+    out = run_termination([1] * 5, start=12)
+    assert out[-1][0] == 1 and out[-1][2] == 0.0
+    out = run_termination([0] * 8, start=12)
+    assert [o[1] for o in out] == [0] * 7 + [1]
     # never stable -> time-out at the episode length, not before
     out = run_termination([0] * 20)
     assert [o[1] for o in out] == [0] * 19 + [1]
@@ -333,13 +342,16 @@ def test_curriculum_kernel_matches_the_reference_rule():
     success = (RNG.random(n) > 0.5).astype(np.int32)
     mask = (RNG.random(n) > 0.3).astype(np.int32)
     valid = (RNG.random(n) > 0.1).astype(np.int32)
+    start = np.where(RNG.random(n) > 0.8, RNG.integers(1, 350, n), 0).astype(np.int32)  # first episodes cut short
     lv = wp.array(levels, dtype=int, device=DEV)
     wp.launch(resets.curriculum_kernel, dim=n,
               inputs=[wp.array(mask, dtype=int, device=DEV), wp.array(success, dtype=int, device=DEV),
                       wp.array(valid, dtype=int, device=DEV), 1, L, 7,
-                      wp.zeros(n, dtype=int, device=DEV), lv], device=DEV)
+                      wp.zeros(n, dtype=int, device=DEV), wp.array(start, dtype=int, device=DEV), lv], device=DEV)
     got = lv.numpy()
-    counted = (mask == 1) & (valid == 1)  # a non-finite reset keeps its level
+    # a non-finite reset keeps its level, and so does a failed episode that started part-way
+    counted = (mask == 1) & (valid == 1) & ((start == 0) | (success == 1))
+    assert ((mask == 1) & (valid == 1) & (start > 0) & (success == 0)).sum() > 10
     ref = update_levels(torch.as_tensor(levels), torch.as_tensor(success).bool(), torch.as_tensor(counted), L).numpy()
     passed = counted & (success == 1) & (levels == L - 1)
     np.testing.assert_array_equal(got[~passed], ref[~passed])  # deterministic part: up, down, clamp, unchanged

@@ -448,3 +448,36 @@ def test_mini_batches_cover_every_sample_once_per_epoch():
         assert max(len(b.obs) for b in epoch) - min(len(b.obs) for b in epoch) <= 1
         orders.append(ids.long().tolist())
     assert orders[0] != orders[1] or orders[1] != orders[2]  # reshuffled each epoch
+
+
+def test_a_config_saved_before_rigid_body_interval_loads_with_draws_at_every_reset():
+    from afr_newton.config import TrainCfg, to_dict, train_cfg_from_dict
+
+    data = to_dict(TrainCfg())
+    assert train_cfg_from_dict(data).env.randomization.rigid_body_interval == 24
+    del data["env"]["randomization"]["rigid_body_interval"]
+    assert train_cfg_from_dict(data).env.randomization.rigid_body_interval == 1
+
+
+def test_set_overrides_parse_each_field_type_and_name_what_exists():
+    import pytest
+
+    from afr_newton.config import Range, TrainCfg, apply_override, randomization_preset
+
+    cfg = TrainCfg()
+    cfg.env.randomization = randomization_preset("payload")  # mass ranges off (None)
+    for text in ("env.reward_params.upright_epsilon=0.5", "env.terrain.types=stairs,beams", "ppo.num_mini_batches=8",
+                 "env.use_cuda_graph=false", "env.randomization.hip_mass=0.3,0.7", "env.device=cuda:1",
+                 "env.randomization.trunk_mass=none"):
+        apply_override(cfg, text)
+    assert cfg.env.reward_params.upright_epsilon == 0.5 and cfg.env.terrain.types == ("stairs", "beams")
+    assert cfg.ppo.num_mini_batches == 8 and cfg.env.use_cuda_graph is False and cfg.env.device == "cuda:1"
+    assert cfg.env.randomization.hip_mass == Range(0.3, 0.7) and cfg.env.randomization.trunk_mass is None
+    with pytest.raises(ValueError, match="low,high"):  # friction is not optional
+        apply_override(cfg, "env.randomization.friction=none")
+    with pytest.raises(ValueError, match="upright_epsilon"):
+        apply_override(cfg, "env.reward_params.epsilon=1")
+    with pytest.raises(ValueError, match="expected a int"):
+        apply_override(cfg, "env.num_envs=many")
+    with pytest.raises(ValueError, match="names a section"):
+        apply_override(cfg, "env.terrain=all")

@@ -6,6 +6,7 @@ import torch
 
 from afr_newton.config import EnvCfg, TERRAIN_TYPES, TerrainCfg
 from afr_newton.env import FallRecoveryEnv
+from afr_newton.scene import TERRAIN_FRICTION
 from afr_newton.terrain import quat_to_matrix
 
 
@@ -86,6 +87,7 @@ def test_per_world_collision_zones_give_the_same_physics_as_global_terrain_shape
         env = FallRecoveryEnv(cfg)
         g = torch.Generator().manual_seed(1)
         traj, reach = [], 0.0
+        cells0 = env.zone_cell.numpy().copy() if mode == "per_world" else None
         for _ in range(40):
             env.step(torch.randn(env.num_envs, 12, generator=g))
             traj.append(env.joint_q().copy())
@@ -93,6 +95,8 @@ def test_per_world_collision_zones_give_the_same_physics_as_global_terrain_shape
             reach = max(reach, float(np.linalg.norm(c, axis=-1).max()))
         runs[mode] = (np.array(traj), env)
         assert env.check_health()["contact_overflow_substeps"] == 0
+        if mode == "per_world":  # some bases crossed into another cell while stepping: slots were refilled
+            assert (env.zone_cell.numpy() != cells0).any()
     (tg, eg), (tp, ep) = runs["global"], runs["per_world"]
     assert ep.scene.zone_slots > 0 and eg.scene.zone_slots == 0
     assert (ep.scene.model.shape_world.numpy() == -1).sum() == 1  # only the ground plane is shared
@@ -100,6 +104,9 @@ def test_per_world_collision_zones_give_the_same_physics_as_global_terrain_shape
     np.testing.assert_allclose(tp, tg, atol=1e-4)
     assert np.abs(tg[-1] - tg[0]).max() > 0.05  # the robots moved, on and against the boxes
     assert reach < ep.scene.robot_reach
+    # the slots keep the terrain's friction (the robot's randomized friction decides, MuJoCo takes the max)
+    mu = ep.scene.model.shape_material_mu.numpy()[: ep.num_envs * ep.scene.shapes_per_world]
+    np.testing.assert_allclose(mu.reshape(ep.num_envs, -1)[:, ep.scene.robot_shapes:], TERRAIN_FRICTION)
     # a world moved onto another cell gets that cell's boxes in its slots
     zones, sc = ep.scene.zones, ep.scene
     tall = int(np.argmax(ep.terrain.boxes.half_extents[:, 2]))

@@ -19,14 +19,18 @@ def curriculum_kernel(
     num_levels: int,
     seed: int,
     episode_index: wp.array[int],
+    episode_start: wp.array[int],
     # outputs
     levels: wp.array[int],
 ):
     """Success moves a world one level harder, failure one easier (not below 0); a world that clears
     the top level goes to a uniformly random level (Curriculum section; legged_gym's rule). A world reset
-    for non-finite physics (``valid == 0``) keeps its level: its episode says nothing about the policy."""
+    for non-finite physics (``valid == 0``) keeps its level: its episode says nothing about the policy;
+    nor does the failure of a first episode cut short by a start part-way (``episode_start > 0``)."""
     w = wp.tid()
     if mask[w] == 0 or enabled == 0 or valid[w] == 0:
+        return
+    if success[w] == 0 and episode_start[w] > 0:
         return
     lvl = levels[w]
     if success[w] != 0:
@@ -193,12 +197,14 @@ def clear_episode_kernel(
     actions_prev2: wp.array2d[float],
     episode_sums: wp.array2d[float],
     episode_index: wp.array[int],
+    episode_start: wp.array[int],
 ):
     """Zero the per-episode buffers of reset worlds and advance their episode counter (the RNG stream)."""
     w = wp.tid()
     if mask[w] == 0:
         return
     episode_step[w] = 0
+    episode_start[w] = 0
     stand_count[w] = 0
     for j in range(actions.shape[1]):
         actions[w, j] = 0.0

@@ -40,6 +40,7 @@ def termination_kernel(
     hold_steps: int,
     episode_length: int,
     policy_dt: float,
+    episode_start: wp.array[int],
     # outputs
     episode_step: wp.array[int],
     stand_count: wp.array[int],
@@ -52,7 +53,9 @@ def termination_kernel(
     """Advance the episode step counter t (steps taken this episode) and the stable-standing counter.
     The stable stretch that starts at step index t0 (0-based, the step whose result is the first stable
     state) succeeds once it has lasted ``hold_steps`` steps; the recovery time is t0 * dt [s]: 0 for a
-    robot that is standing from its first step. Time-out after ``episode_length`` steps."""
+    robot that is standing from its first step. Time-out after ``episode_length`` steps. A first episode
+    that training started part-way (``init_at_random_ep_len``) counts its recovery time from its start
+    step ``episode_start`` (0 otherwise)."""
     w = wp.tid()
     t = episode_step[w] + 1
     episode_step[w] = t
@@ -74,4 +77,4 @@ def termination_kernel(
     time_out[w] = wp.where(out, 1, 0)
     bad = nonfinite[w] != 0
     done[w] = wp.where(ok or out or bad, 1, 0)
-    recovery_time[w] = wp.where(ok, float(stand_start[w]) * policy_dt, -1.0)
+    recovery_time[w] = wp.where(ok, float(stand_start[w] - episode_start[w]) * policy_dt, -1.0)
