@@ -135,6 +135,8 @@ def test_learning_raises_the_upright_fraction():
         cfg = TrainCfg()
         cfg.env = flat_cfg(64, episode_length=48)
         cfg.env.reset = dataclasses.replace(cfg.env.reset, max_tilt_deg=180.0)
+        # every episode its own rigid-body draw: the two runs see the same spread of robots per episode
+        cfg.env.randomization = dataclasses.replace(cfg.env.randomization, rigid_body_interval=1)
         cfg.ppo.learning_rate = lr
         cfg.ppo.schedule = "adaptive" if lr > 0 else "fixed"
         rows = OnPolicyRunner(FallRecoveryEnv(cfg.env), cfg).learn(iterations)
