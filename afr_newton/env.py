@@ -582,24 +582,24 @@ class FallRecoveryEnv:
         """Take one real step without a graph (compiles kernels, lets the solver allocate), then record
         this step's variant (``self._rigid_step``) as a CUDA graph for the next calls."""
         variant = self._rigid_step
-        self._gate_resets = True
         self._step_device()
         snapshot = self.state_dict()  # recording a graph launches nothing, but keep the env exactly as it is
-        for gate in (True, False):
-            self._gate_resets = gate
-            try:
-                with wp.ScopedCapture(device=self.device) as capture:
-                    self._step_device()
-                self._graphs[variant] = capture.graph
-                self.reset_gated[variant] = gate
-                self._gate_resets = True
-                return
-            except Exception as exc:  # pragma: no cover - depends on the device and driver
-                self.load_state_dict(snapshot)
-                what = "with the reset path as a conditional node" if gate else "at all"
-                warnings.warn(f"CUDA graph capture failed {what} ({exc})", stacklevel=2)
-        self._use_graph = False  # step without a graph
-        self._gate_resets = True
+        try:
+            for gate in (True, False):
+                self._gate_resets = gate
+                try:
+                    with wp.ScopedCapture(device=self.device) as capture:
+                        self._step_device()
+                    self._graphs[variant] = capture.graph
+                    self.reset_gated[variant] = gate
+                    return
+                except Exception as exc:  # pragma: no cover - depends on the device and driver
+                    self.load_state_dict(snapshot)
+                    what = "with the reset path as a conditional node" if gate else "at all"
+                    warnings.warn(f"CUDA graph capture failed {what} ({exc})", stacklevel=2)
+            self._use_graph = False  # step without a graph
+        finally:
+            self._gate_resets = True  # the eager path (and the next capture) starts gated
 
     def check_health(self, *, raise_on_overflow: bool = True) -> dict:
         """Read the device counters once (one host sync) and raise on contact-buffer overflow."""

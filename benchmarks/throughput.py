@@ -115,15 +115,13 @@ def profile_stages(env, actions, device) -> dict:
     env.randomize_episode_steps()
     sync(device)
     spent.update({k: 0.0 for k in spent})  # count the steps only, not the reset before them
+    use_graph, env._use_graph = env._use_graph, False  # env.step() without its graph
     t0 = time.perf_counter()
-    with wp.ScopedDevice(env.device):
-        for a in actions:
-            env.actions_in_t.copy_(a)
-            env._rigid_step = env._rigid_draw_due()  # what step() decides, without its graph
-            env._step_device()
-            env._steps_taken += 1
+    for a in actions:
+        env.step(a)
     sync(device)
     total = time.perf_counter() - t0
+    env._use_graph = use_graph
     for (obj, name) in originals:
         delattr(obj, name)  # the wrappers were instance attributes: the class methods show through again
     steps = len(actions)
