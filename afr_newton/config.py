@@ -260,6 +260,12 @@ class ContactCfg:
     # broad-phase candidate shape pairs per world (robot shapes x nearby terrain boxes)
     pairs_per_world: int = 384
     soft_contact_margin: float = 0.01  # m
+    # Substeps between CollisionPipeline passes. The solver re-evaluates every contact's distance from
+    # the current body poses on each substep (Newton's fast path for an unchanged contact set), and
+    # pairs are detected within the shapes' 0.1 m gap, so a pass per policy step misses a contact only
+    # above 0.1 m / (collision_interval * sim_dt) = 5 m/s closing speed at the default. 1 = every substep.
+    # Newton's robot examples collide once per frame; measured in benchmarks/RESULTS.md.
+    collision_interval: int = 4
 
 
 @dataclass
@@ -325,6 +331,9 @@ class EnvCfg:
             raise ValueError("TerrainCfg.collision_cell_size must be > 0 m and collision_margin >= 0 m")
         if self.contacts.per_world < 1 or self.contacts.pairs_per_world < 1:
             raise ValueError("ContactCfg.per_world and pairs_per_world must be >= 1")
+        if not (isinstance(self.contacts.collision_interval, int) and self.contacts.collision_interval >= 1):
+            raise ValueError(f"ContactCfg.collision_interval must be an integer >= 1 (substeps between "
+                             f"collision passes), got {self.contacts.collision_interval!r}")
         self.randomization.validate()
 
 
@@ -380,6 +389,10 @@ class PPOCfg:
     # The estimator regresses masses normalised by their randomization range to [-1, 1].
     normalize_mass_targets: bool = True
     empirical_normalization: bool = True
+    # On CUDA, record one mini-batch step (gather, forward, losses, backward, clip, Adam) as a CUDA graph
+    # and replay it: the update is bound by kernel-launch overhead otherwise (benchmarks/RESULTS.md).
+    # Single process only, and when the batch splits into equal mini-batches; else the eager loop.
+    cuda_graph: bool = True
 
     def validate(self) -> None:
         if self.num_steps_per_env < 1 or self.num_mini_batches < 1 or self.num_learning_epochs < 1:

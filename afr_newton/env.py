@@ -353,7 +353,8 @@ class FallRecoveryEnv:
                 sc.coord_stride, sc.dof_stride, self.actions, self.q_init, cfg.action_scale, self.kp, self.kd,
                 self.gain_factors, self.effort_limit, self.control.joint_f, self.torques,
             ])
-            sc.pipeline.collide(self.state_0, sc.contacts)
+            if sub % cfg.contacts.collision_interval == 0:
+                sc.pipeline.collide(self.state_0, sc.contacts)
             sc.solver.step(self.state_0, self.state_1, self.control, sc.contacts, cfg.sim_dt, observables=sc.observables)
             self.state_0, self.state_1 = self.state_1, self.state_0
             self._launch(contacts.count_overflow_kernel, n, [

@@ -11,6 +11,7 @@ learning rate identically. This module does not import torch.distributed.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 
 import torch
@@ -18,7 +19,7 @@ from torch import nn
 
 from afr_newton.config import PPOCfg
 from afr_newton.networks import ActorCritic
-from afr_newton.storage import RolloutStorage
+from afr_newton.storage import MiniBatch, RolloutStorage
 
 #: Bounds and factor of the KL-adaptive schedule (rsl_rl convention; PPOCfg has no fields for them).
 ADAPTIVE_LR_MIN: float = 1.0e-5
@@ -95,15 +96,22 @@ class PPO:
         self.device = torch.device(device)
         self.reduce_gradients = reduce_gradients
         self.reduce_scalar: ScalarReducer = reduce_scalar if reduce_scalar is not None else (lambda x: x)
+        self._reduces_scalars = reduce_scalar is not None
         self.generator = generator
         self.params: list[nn.Parameter] = [p for p in actor_critic.parameters() if p.requires_grad]
         lr = torch.tensor(cfg.learning_rate, dtype=torch.float32, device=self.device)
         self.optimizer = torch.optim.Adam(self.params, lr=lr, **self._adam_kwargs())
+        self._static: dict | None = None  # the fixed buffers (and graph) of _update_static
+        self._graph: torch.cuda.CUDAGraph | None = None
+        self._graph_failed = False
 
     def _adam_kwargs(self) -> dict:
         # A tensor lr keeps the schedule on the device: on CUDA the fused kernel reads it there; on the
         # CPU the single-tensor path accepts it (foreach would refuse a tensor lr without capturable).
-        return {"fused": True} if self.device.type == "cuda" else {"foreach": False}
+        # capturable: the step may be recorded in a CUDA graph (step counts stay on the device).
+        if self.device.type == "cuda":
+            return {"fused": True, "capturable": True, "foreach": None}
+        return {"fused": None, "capturable": False, "foreach": False}
 
     # -- learning rate -----------------------------------------------------------------------------
 
@@ -136,52 +144,159 @@ class PPO:
         """``num_learning_epochs`` x ``num_mini_batches`` gradient steps on a full rollout whose returns are
         computed. Returns means over mini-batches as 0-d tensors: surrogate, value, entropy, clip_fraction,
         kl, loss, lr (after the update) and, with an estimator, estimator_mse (target space, = loss_reg),
-        estimator_mse_kg2 and estimator_rmse_kg (sqrt of the mean kg^2 error)."""
-        cfg, ac = self.cfg, self.actor_critic
-        keys = ["surrogate", "value", "entropy", "clip_fraction", "kl", "loss"]
-        if ac.has_estimator:
-            keys += ["estimator_mse", "estimator_mse_kg2"]
-        sums = {k: torch.zeros((), device=self.device) for k in keys}
+        estimator_mse_kg2 and estimator_rmse_kg (sqrt of the mean kg^2 error).
+
+        On CUDA (``PPOCfg.cuda_graph``) each mini-batch step is a replay of one recorded CUDA graph; the
+        mini-batches, and so the result, are the same as the eager loop's."""
+        if self._graph_eligible(storage):
+            try:
+                return self._update_static(storage, use_graph=True)
+            except RuntimeError as exc:  # a capture the driver refuses: keep training, eagerly
+                if self._graph is not None:
+                    raise
+                self._graph_failed = True
+                warnings.warn(f"CUDA graph capture of the PPO update failed ({exc}); using the eager loop",
+                              stacklevel=2)
+        sums = self._zero_sums()
         num_updates = 0
-        for batch in storage.mini_batch_generator(cfg.num_mini_batches, cfg.num_learning_epochs, self.generator):
-            dist, m_hat = ac.policy_and_estimate(batch.obs)
-            new_log_prob = dist.log_prob(batch.actions).sum(-1)
-            entropy = dist.entropy().sum(-1)
-            values = ac.evaluate(batch.critic)
-
-            with torch.no_grad():
-                kl = self.reduce_scalar(gaussian_kl(batch.mu, batch.sigma, dist.mean, dist.stddev).mean())
-                if cfg.schedule == "adaptive":
-                    self._set_learning_rate(adapt_learning_rate(self.learning_rate, kl, cfg.desired_kl))
-
-            adv = normalize_advantages(batch.advantages, self.reduce_scalar)
-            terms = ppo_losses(new_log_prob, batch.log_probs, adv, values, batch.values, batch.returns, entropy,
-                               cfg.clip_param, cfg.use_clipped_value_loss)
-            loss = terms["surrogate"] + cfg.value_loss_coef * terms["value"] - cfg.entropy_coef * terms["entropy"]
-            if m_hat is not None:
-                est_mse, est_mse_kg2 = self.estimator_loss(m_hat, batch.critic)
-                loss = loss + cfg.estimator_loss_coef * est_mse
-                terms["estimator_mse"] = est_mse
-                terms["estimator_mse_kg2"] = est_mse_kg2
-
+        for batch in storage.mini_batch_generator(self.cfg.num_mini_batches, self.cfg.num_learning_epochs,
+                                                  self.generator):
             self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if self.reduce_gradients is not None:
-                self.reduce_gradients(self.params)
-            nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm)
-            self.optimizer.step()
-
-            terms["kl"] = kl
-            terms["loss"] = loss
-            for k in keys:
-                sums[k] += terms[k].detach()
+            self._mini_batch_step(batch, sums)
             num_updates += 1
+        return self._means(sums, num_updates)
 
+    def _loss_keys(self) -> list[str]:
+        keys = ["surrogate", "value", "entropy", "clip_fraction", "kl", "loss"]
+        if self.actor_critic.has_estimator:
+            keys += ["estimator_mse", "estimator_mse_kg2"]
+        return keys
+
+    def _zero_sums(self) -> dict[str, torch.Tensor]:
+        return {k: torch.zeros((), device=self.device) for k in self._loss_keys()}
+
+    def _means(self, sums: dict[str, torch.Tensor], num_updates: int) -> dict[str, torch.Tensor]:
         out = {k: v / num_updates for k, v in sums.items()}
-        if ac.has_estimator:
+        if self.actor_critic.has_estimator:
             out["estimator_rmse_kg"] = out["estimator_mse_kg2"].sqrt()
         out["lr"] = self.learning_rate.detach().clone()
         return out
+
+    def _mini_batch_step(self, batch: MiniBatch, sums: dict[str, torch.Tensor]) -> None:
+        """One gradient step on ``batch``, its loss terms added to ``sums`` (gradients must be cleared)."""
+        cfg, ac = self.cfg, self.actor_critic
+        dist, m_hat = ac.policy_and_estimate(batch.obs)
+        new_log_prob = dist.log_prob(batch.actions).sum(-1)
+        entropy = dist.entropy().sum(-1)
+        values = ac.evaluate(batch.critic)
+
+        with torch.no_grad():
+            kl = self.reduce_scalar(gaussian_kl(batch.mu, batch.sigma, dist.mean, dist.stddev).mean())
+            if cfg.schedule == "adaptive":
+                self._set_learning_rate(adapt_learning_rate(self.learning_rate, kl, cfg.desired_kl))
+
+        adv = normalize_advantages(batch.advantages, self.reduce_scalar)
+        terms = ppo_losses(new_log_prob, batch.log_probs, adv, values, batch.values, batch.returns, entropy,
+                           cfg.clip_param, cfg.use_clipped_value_loss)
+        loss = terms["surrogate"] + cfg.value_loss_coef * terms["value"] - cfg.entropy_coef * terms["entropy"]
+        if m_hat is not None:
+            est_mse, est_mse_kg2 = self.estimator_loss(m_hat, batch.critic)
+            loss = loss + cfg.estimator_loss_coef * est_mse
+            terms["estimator_mse"] = est_mse
+            terms["estimator_mse_kg2"] = est_mse_kg2
+
+        loss.backward()
+        if self.reduce_gradients is not None:
+            self.reduce_gradients(self.params)
+        nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm)
+        self.optimizer.step()
+
+        terms["kl"] = kl
+        terms["loss"] = loss
+        with torch.no_grad():
+            for k in sums:
+                sums[k] += terms[k].detach()
+
+    # -- the update as a replayed CUDA graph -------------------------------------------------------
+
+    def _graph_eligible(self, storage: RolloutStorage) -> bool:
+        return (self.cfg.cuda_graph and self.device.type == "cuda" and not self._graph_failed
+                and self.reduce_gradients is None and not self._reduces_scalars
+                and storage.batch_size % self.cfg.num_mini_batches == 0)
+
+    def _update_static(self, storage: RolloutStorage, *, use_graph: bool) -> dict[str, torch.Tensor]:
+        """The update through fixed buffers: for each mini-batch its indices are copied into one index
+        tensor and the recorded step (gather, forward, losses, backward, clip, Adam, sums) runs again.
+        ``use_graph=False`` runs that step eagerly (how the CPU tests check this path)."""
+        cfg = self.cfg
+        size = storage.batch_size // cfg.num_mini_batches
+        if self._static is None or self._static["key"] != (id(storage), size, use_graph):
+            self._record(storage, size, use_graph)
+        st = self._static
+        for v in st["sums"].values():
+            v.zero_()
+        for _ in range(cfg.num_learning_epochs):
+            # the same draws as mini_batch_generator: one permutation per epoch, split in equal parts
+            perm = torch.randperm(storage.batch_size, device=self.device, generator=self.generator)
+            for idx in perm.view(cfg.num_mini_batches, size):
+                st["idx"].copy_(idx)
+                st["replay"]()
+        return self._means(st["sums"], cfg.num_learning_epochs * cfg.num_mini_batches)
+
+    def _record(self, storage: RolloutStorage, size: int, use_graph: bool) -> None:
+        flat = storage.flat_views()
+        idx = torch.arange(size, device=self.device)
+        sums = self._zero_sums()
+
+        def step() -> None:
+            self._mini_batch_step(MiniBatch(*(x[idx] for x in flat)), sums)
+
+        def eager_step() -> None:
+            self.optimizer.zero_grad(set_to_none=True)
+            step()
+
+        self._static = {"key": (id(storage), size, use_graph), "idx": idx, "sums": sums, "replay": eager_step}
+        if not use_graph:
+            return
+        # Warm-up steps (autograd and Adam allocate their state) on a side stream, as torch's graph
+        # capture requires; they change the weights, so everything they touch is put back afterwards.
+        saved = self._snapshot()
+        side = torch.cuda.Stream(self.device)
+        side.wait_stream(torch.cuda.current_stream(self.device))
+        with torch.cuda.stream(side):
+            for _ in range(2):
+                eager_step()
+        torch.cuda.current_stream(self.device).wait_stream(side)
+        self._restore(saved)
+        graph = torch.cuda.CUDAGraph()
+        self.optimizer.zero_grad(set_to_none=True)  # the graph's backward then writes fresh gradients
+        with torch.cuda.graph(graph):
+            step()
+        self._graph = graph
+        self._static["replay"] = graph.replay
+
+    def _snapshot(self) -> dict:
+        return {
+            "params": [p.detach().clone() for p in self.params],
+            "state": {id(p): {k: v.clone() for k, v in self.optimizer.state[p].items() if torch.is_tensor(v)}
+                      for p in self.params if p in self.optimizer.state},
+            "lr": self.learning_rate.detach().clone(),
+        }
+
+    @torch.no_grad()
+    def _restore(self, saved: dict) -> None:
+        """Put back weights, Adam moments and step counts, and the learning rate, in place (the graph keeps
+        the addresses); a state Adam created during the warm-up goes back to its initial zeros."""
+        for p, v in zip(self.params, saved["params"], strict=True):
+            p.copy_(v)
+        for p in self.params:
+            before = saved["state"].get(id(p), {})
+            for k, v in self.optimizer.state.get(p, {}).items():
+                if torch.is_tensor(v) and k in before:
+                    v.copy_(before[k])
+                elif torch.is_tensor(v):
+                    v.zero_()
+        self._set_learning_rate(saved["lr"])
 
     # -- checkpoints -------------------------------------------------------------------------------
 
@@ -193,3 +308,9 @@ class PPO:
         self.optimizer.load_state_dict(state["optimizer"])
         for group in self.optimizer.param_groups:
             group["lr"] = torch.as_tensor(group["lr"], dtype=torch.float32, device=self.device).clone()
+            group.update(self._adam_kwargs())  # a checkpoint from another device keeps this device's kernels
+        if self.device.type == "cuda":
+            for st in self.optimizer.state.values():
+                if torch.is_tensor(st.get("step")):
+                    st["step"] = st["step"].to(device=self.device, dtype=torch.float32)
+        self._static, self._graph = None, None  # new state tensors: record the update again

@@ -125,6 +125,15 @@ class RolloutStorage:
             next_values = self.values[t]
         self.returns.copy_(self.advantages + self.values)
 
+    def flat_views(self) -> tuple[torch.Tensor, ...]:
+        """The buffers as (num_steps * num_envs, ...) views, in ``MiniBatch`` field order (no copies)."""
+        B = self.batch_size
+        return (
+            self.obs.view(B, -1), self.critic.view(B, -1), self.actions.view(B, -1), self.values.view(B),
+            self.advantages.view(B), self.returns.view(B), self.log_probs.view(B), self.mu.view(B, -1),
+            self.sigma.view(B, -1),
+        )
+
     def mini_batch_generator(self, num_mini_batches: int, num_epochs: int,
                              generator: torch.Generator | None = None) -> Iterator[MiniBatch]:
         """``num_epochs`` passes over all num_steps * num_envs samples, each a fresh random permutation (on
@@ -133,11 +142,7 @@ class RolloutStorage:
         if num_mini_batches < 1 or num_mini_batches > self.batch_size:
             raise ValueError(f"num_mini_batches must be in [1, {self.batch_size}], got {num_mini_batches}")
         B = self.batch_size
-        flat = (
-            self.obs.view(B, -1), self.critic.view(B, -1), self.actions.view(B, -1), self.values.view(B),
-            self.advantages.view(B), self.returns.view(B), self.log_probs.view(B), self.mu.view(B, -1),
-            self.sigma.view(B, -1),
-        )
+        flat = self.flat_views()
         for _ in range(num_epochs):
             perm = torch.randperm(B, device=self.device, generator=generator)
             for idx in perm.tensor_split(num_mini_batches):

@@ -32,7 +32,7 @@ import warp as wp
 wp.config.quiet = True
 wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no per-module load lines
 
-from afr_newton.config import TerrainCfg, TrainCfg  # noqa: E402
+from afr_newton.config import TerrainCfg, TrainCfg, apply_override  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.runner import OnPolicyRunner  # noqa: E402
 
@@ -132,10 +132,10 @@ def profile_stages(env, actions, device) -> dict:
 
 
 def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, ablate_notify: bool = False,
-              profile: bool = False, collision: str | None = None, rigid_body_interval: int | None = None) -> dict:
+              profile: bool = False, collision: str | None = None, overrides: tuple[str, ...] = ()) -> dict:
     cfg = TrainCfg()
-    if rigid_body_interval is not None:
-        cfg.env.randomization.rigid_body_interval = rigid_body_interval
+    for assignment in overrides:
+        apply_override(cfg, assignment)
     cfg.env.num_envs = n
     cfg.env.device = device
     cfg.env.terrain = TerrainCfg(types=(terrain,))
@@ -226,6 +226,10 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
         "nonfinite_worlds": health["nonfinite_worlds"],
         "graph": bool(env._use_graph), "reset_gated": {str(k): v for k, v in env.reset_gated.items()},
         "rigid_body_interval": cfg.env.randomization.rigid_body_interval,
+        "collision_interval": cfg.env.contacts.collision_interval,
+        "solver_iterations": cfg.env.solver.iterations, "ls_iterations": cfg.env.solver.ls_iterations,
+        "solver_iteration_limit_world_substeps": health["solver_iteration_limit_world_substeps"],
+        "overrides": list(overrides),
     }
     if stages is not None:
         out["stage_ms_per_step"] = {k: 1e3 * v for k, v in stages.items()}
@@ -236,7 +240,7 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
 
 
 def table(rows: list[dict], card: str) -> str:
-    head = ("terrain", "collision", "worlds", "(a) physics env-steps/s", "substeps/s", "(b) env steps/s",
+    head = ("terrain", "collision", "worlds", "collide every / solver it. / rigid interval", "(a) physics env-steps/s", "substeps/s", "(b) env steps/s",
             "(c) train steps/s", "b/a", "c/a", "mem in use GB", "overflow")
     lines = [f"card: {card}", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -244,7 +248,8 @@ def table(rows: list[dict], card: str) -> str:
             lines.append(f"| {r['terrain']} | {r.get('collision', '')} | {r['num_envs']} | failed: {r['error']} |")
             continue
         lines.append(
-            f"| {r['terrain']} | {r['collision']} | {r['num_envs']} | {r['physics_env_steps_per_s']:,.0f} | "
+            f"| {r['terrain']} | {r['collision']} | {r['num_envs']} | {r['collision_interval']} / "
+            f"{r['solver_iterations']},{r['ls_iterations']} / {r['rigid_body_interval']} | {r['physics_env_steps_per_s']:,.0f} | "
             f"{r['physics_substeps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['train_env_steps_per_s']:,.0f} | "
             f"{r['b_over_a']:.2f} | {r['c_over_a']:.2f} | {r['mem_in_use_gb']:.1f} | "
             f"{r['contact_overflow_substeps']}/{r['solver_overflow']} |"
@@ -264,8 +269,10 @@ def main() -> None:
     p.add_argument("--out", default=None, help="JSON file for the rows (rewritten after every row)")
     p.add_argument("--ablate-notify", action="store_true", help="also time the env step without notify_model_changed")
     p.add_argument("--profile", action="store_true", help="also time collision, solver, reset path and our kernels")
-    p.add_argument("--rigid-body-interval", type=int, default=None,
-                   help="DomainRandomization.rigid_body_interval (default: the config's; 1 = new masses at every reset)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE",
+                   help="config override for every row, as in `afr-newton train --set` (repeatable), e.g. "
+                        "env.randomization.rigid_body_interval=1, env.contacts.collision_interval=1, "
+                        "env.solver.iterations=5")
     p.add_argument("--in-process", action="store_true",
                    help="run every row in this process (default: one subprocess per row, so that each row's "
                         "memory figure is its own and a failing row does not stop the others)")
@@ -276,7 +283,7 @@ def main() -> None:
     if args.row_json is not None:  # child: exactly one row
         (t, c, n), = combos
         r = bench_one(t, n, args.device, args.steps, args.train_iters, args.ablate_notify, args.profile, c,
-                      args.rigid_body_interval)
+                      tuple(args.overrides))
         with open(args.row_json, "w") as f:
             json.dump(r, f)
         return
@@ -284,7 +291,7 @@ def main() -> None:
     for t, c, n in combos:
         if args.in_process:
             r = bench_one(t, n, args.device, args.steps, args.train_iters, args.ablate_notify, args.profile, c,
-                          args.rigid_body_interval)
+                          tuple(args.overrides))
         else:
             r = run_child(args, t, c, n)
         rows.append(r)
@@ -304,8 +311,8 @@ def run_child(args, terrain: str, collision: str | None, n: int) -> dict:
         if collision is not None:
             cmd += ["--collision", collision]
         cmd += ["--ablate-notify"] * args.ablate_notify + ["--profile"] * args.profile
-        if args.rigid_body_interval is not None:
-            cmd += ["--rigid-body-interval", str(args.rigid_body_interval)]
+        for assignment in args.overrides:
+            cmd += ["--set", assignment]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0 or not os.path.exists(path):
             lines = (proc.stderr or proc.stdout).strip().splitlines()

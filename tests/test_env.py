@@ -8,7 +8,7 @@ import pytest
 import torch
 from conftest import flat_cfg
 
-from afr_newton.config import EnvCfg, Range, TerrainCfg
+from afr_newton.config import EnvCfg, Range, TerrainCfg, randomization_preset
 from afr_newton.env import ContactOverflowError, FallRecoveryEnv
 from afr_newton.kernels.observations import CRITIC_DIM, OBS_DIM
 
@@ -231,6 +231,10 @@ def test_bad_input_raises(dr_env):
         cfg = flat_cfg(2)
         cfg.terrain = TerrainCfg(types=("lava",))
         FallRecoveryEnv(cfg)
+    with pytest.raises(ValueError, match="collision_interval"):
+        cfg = flat_cfg(2)
+        cfg.contacts.collision_interval = 0
+        FallRecoveryEnv(cfg)
     with pytest.raises(ValueError, match="shape"):
         dr_env.step(torch.zeros(3, 12))
     with pytest.raises(TypeError, match="float32"):
@@ -239,6 +243,45 @@ def test_bad_input_raises(dr_env):
         dr_env.step(torch.zeros(64, 12, device="meta"))
     with pytest.raises(TypeError):
         dr_env.step(np.zeros((64, 12), np.float32))
+
+
+def test_collision_runs_once_per_collision_interval(dr_env):
+    """Newton's collision pass runs on substeps 0, k, 2k, ... of each policy step (k = collision_interval);
+    the substeps in between reuse its contact set (the solver re-evaluates each contact's distance)."""
+    env, calls = dr_env, []
+    collide = env.scene.pipeline.collide
+    env.scene.pipeline.collide = lambda *a, **k: (calls.append(1), collide(*a, **k))[1]
+    try:
+        for k, expected in ((1, 4), (2, 2), (3, 2), (4, 1)):
+            env.cfg.contacts.collision_interval = k
+            calls.clear()
+            env.step(torch.zeros(64, 12))
+            assert len(calls) == expected == math.ceil(env.cfg.decimation / k)
+    finally:
+        env.cfg.contacts.collision_interval = EnvCfg().contacts.collision_interval
+        del env.scene.pipeline.collide
+
+
+def test_collision_interval_keeps_the_standing_robot_where_every_substep_puts_it():
+    """A nominal robot held in the stand pose for 50 steps: one collision pass per policy step leaves
+    it within 2 mm of the height and 1 mm of the joint angles it reaches with a pass every substep
+    (a contact set not re-evaluated between passes would let it sink into the ground)."""
+    def stand(k):
+        cfg = flat_cfg(2, spawn_upright=True)
+        cfg.randomization = randomization_preset("none")
+        cfg.reset = dataclasses.replace(cfg.reset, max_drop=0.0)
+        cfg.contacts.collision_interval = k
+        env = FallRecoveryEnv(cfg)
+        env.reset()
+        for _ in range(50):
+            env.step(env.actions_for_pose(env.spec.q_stand))
+        return env.base_height.numpy().copy(), env.joint_q().copy(), env.spec.nominal_height
+
+    h1, q1, nominal = stand(1)
+    h4, q4, _ = stand(4)
+    assert np.all(h1 > 0.6 * nominal)  # standing, not lying
+    np.testing.assert_allclose(h4, h1, atol=2e-3)
+    np.testing.assert_allclose(q4, q1, atol=1e-3)
 
 
 def _trajectory(seed, *, episode_length=350, gate_resets=True):

@@ -369,6 +369,71 @@ def test_gradient_and_scalar_hooks_are_called():
     assert calls == {"grad": 6, "scalar": 18}
 
 
+def _learner_pair(device: str, **cfg_kw):
+    """Two identical (learner, storage) pairs on ``device`` from one random rollout."""
+    import copy
+
+    torch.manual_seed(0)
+    ac = make_ac("afr")
+    storage = RolloutStorage(16, 4, HISTORY * NUM_OBS, CRITIC_DIM, NUM_ACTIONS)
+    fill_random_rollout(storage, ac, torch.Generator().manual_seed(3))
+    cfg = dataclasses.replace(PPOCfg(), num_mini_batches=4, num_learning_epochs=3, **cfg_kw)
+    pairs = []
+    for _ in range(2):
+        a, st = copy.deepcopy(ac).to(device), copy.deepcopy(storage)
+        for name, value in list(vars(st).items()):
+            if torch.is_tensor(value):
+                setattr(st, name, value.to(device))
+        st.device = torch.device(device)
+        learner = PPO(a, cfg, device, generator=torch.Generator(device=device).manual_seed(5))
+        learner.compute_returns(st, random_inputs(16, seed=999)[1].to(device))
+        pairs.append((learner, st))
+    return pairs
+
+
+def _assert_same_learners(a, b, stats_a, stats_b, atol):
+    for k in stats_a:
+        torch.testing.assert_close(stats_a[k], stats_b[k], atol=atol, rtol=atol)
+    for pa, pb in zip(a.actor_critic.parameters(), b.actor_critic.parameters(), strict=True):
+        torch.testing.assert_close(pa, pb, atol=atol, rtol=atol)
+
+
+def test_fixed_buffer_update_equals_the_mini_batch_loop():
+    """The update through one index buffer (the path CUDA records as a graph) draws the same mini-batches
+    and gives the same weights, Adam state and loss means as the mini-batch generator loop, twice in a row
+    (the second time reusing its buffers after the rollout changed)."""
+    (eager, st_e), (static, st_s) = _learner_pair("cpu")
+    for round_ in range(2):
+        if round_:
+            for st in (st_e, st_s):
+                st.rewards.mul_(-1.0)
+                st.advantages.zero_()
+            for learner, st in ((eager, st_e), (static, st_s)):
+                learner.compute_returns(st, random_inputs(16, seed=7)[1])
+        out_e = eager.update(st_e)
+        out_s = static._update_static(st_s, use_graph=False)
+        _assert_same_learners(eager, static, out_e, out_s, atol=0.0)
+    assert static._static is not None and static._graph is None
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU")
+def test_cuda_graph_update_equals_the_eager_update():
+    """On CUDA, the update replayed from a recorded graph (whose warm-up steps are undone) matches the eager
+    loop after three updates, and again after a checkpoint round trip forces a new recording."""
+    (eager, st_e), (graphed, st_g) = _learner_pair("cuda", cuda_graph=True)
+    eager.cfg = dataclasses.replace(eager.cfg, cuda_graph=False)
+    for _ in range(3):
+        out_e, out_g = eager.update(st_e), graphed.update(st_g)
+    assert graphed._graph is not None and eager._graph is None
+    _assert_same_learners(eager, graphed, out_e, out_g, atol=1e-5)
+    graphed.load_state_dict(graphed.state_dict())
+    eager.load_state_dict(eager.state_dict())
+    assert graphed._graph is None
+    out_e, out_g = eager.update(st_e), graphed.update(st_g)
+    assert graphed._graph is not None
+    _assert_same_learners(eager, graphed, out_e, out_g, atol=1e-5)
+
+
 # ---------------------------------------------------------------------------------------------------
 # Normaliser
 # ---------------------------------------------------------------------------------------------------

@@ -126,29 +126,29 @@ def test_rsl_rl_ppo_runs_on_our_env(small_env):
 
 
 def test_learning_raises_the_upright_fraction():
-    """PPO on the CPU for 100 iterations (64 worlds, flat, random fallen orientations with tilt up to 180 deg
-    from supine, 48-step episodes) ends more episodes upright (|g_z + 1| < eps) than the same setup with
-    learning rate 0, by more than three standard errors of the two binomial estimates. Mean reward is not
-    used: it also rises when the policy merely shrinks its exploration noise."""
+    """PPO on the CPU for 100 iterations (128 worlds, flat, random fallen orientations with tilt up to 180 deg
+    from supine, 48-step episodes) ends more episodes upright (|g_z + 1| < eps) over its last 60 iterations
+    than the same setup with learning rate 0 does over 40, by more than three standard errors of the two
+    binomial estimates (about 3,800 and 2,600 episodes). Mean reward is not used: it also rises when the
+    policy merely shrinks its exploration noise."""
 
-    def run(lr: float, iterations: int) -> tuple[float, float]:
+    def run(lr: float, iterations: int) -> list[dict]:
         cfg = TrainCfg()
-        cfg.env = flat_cfg(64, episode_length=48)
+        cfg.env = flat_cfg(128, episode_length=48)
         cfg.env.reset = dataclasses.replace(cfg.env.reset, max_tilt_deg=180.0)
         # every episode its own rigid-body draw: the two runs see the same spread of robots per episode
         cfg.env.randomization = dataclasses.replace(cfg.env.randomization, rigid_body_interval=1)
         cfg.ppo.learning_rate = lr
         cfg.ppo.schedule = "adaptive" if lr > 0 else "fixed"
         rows = OnPolicyRunner(FallRecoveryEnv(cfg.env), cfg).learn(iterations)
-        ended = [r for r in rows if r["episodes"] > 0]
-        return ended, sum(r["episodes"] for r in ended)
+        return [r for r in rows if r["episodes"] > 0]
 
-    learned_rows, _ = run(1e-3, 100)
-    last = learned_rows[-10:]  # the last 10 episode ends
-    n_l = sum(r["episodes"] for r in last)
-    p_l = sum(r["upright_fraction"] * r["episodes"] for r in last) / n_l
-    base_rows, n_b = run(0.0, 20)
-    p_b = sum(r["upright_fraction"] * r["episodes"] for r in base_rows) / n_b
+    def upright(rows: list[dict]) -> tuple[float, float]:
+        n = sum(r["episodes"] for r in rows)
+        return sum(r["upright_fraction"] * r["episodes"] for r in rows) / n, n
+
+    p_l, n_l = upright(run(1e-3, 100)[-30:])  # episodes end on every other iteration: the last 60
+    p_b, n_b = upright(run(0.0, 40))
     p = (p_l * n_l + p_b * n_b) / (n_l + n_b)
     se = (p * (1 - p) * (1 / n_l + 1 / n_b)) ** 0.5
     print(f"upright at episode end: learned {p_l:.3f} (n={n_l}) vs lr=0 {p_b:.3f} (n={n_b}), 3 SE = {3 * se:.3f}")

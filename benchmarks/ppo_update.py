@@ -1,0 +1,101 @@
+"""PPO update benchmark: the learner's update alone, eager mini-batch loop against the CUDA-graph replay.
+
+A synthetic rollout with the env's dimensions (42-d observations x 5 frames, 265-d critic state, 12
+actions) and the default AFR networks and PPOCfg (5 epochs x 4 mini-batches); no simulator, so it runs in
+seconds. Checks that both paths give the same weights, then prints seconds per update and the card.
+
+    python benchmarks/ppo_update.py --num-envs 4096 8192
+    python benchmarks/ppo_update.py --device cpu --num-envs 256 --repeats 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import time
+
+import torch
+
+from afr_newton.config import DomainRandomization, NetworkCfg, PPOCfg
+from afr_newton.kernels.observations import CRITIC_DIM, ETA_DIM, HEIGHT_DIM, OBS_DIM
+from afr_newton.networks import ActorCritic
+from afr_newton.ppo import PPO
+from afr_newton.storage import RolloutStorage
+
+HISTORY, ACTIONS = 5, 12
+
+
+def card_name(device: str) -> str:
+    return torch.cuda.get_device_name(device) if device.startswith("cuda") else "CPU"
+
+
+def synthetic_rollout(ac: ActorCritic, n: int, steps: int, device: str) -> RolloutStorage:
+    g = torch.Generator(device=device).manual_seed(0)
+    storage = RolloutStorage(n, steps, HISTORY * OBS_DIM, CRITIC_DIM, ACTIONS, device)
+    for _ in range(steps):
+        obs = torch.randn(n, HISTORY * OBS_DIM, device=device, generator=g)
+        critic = torch.randn(n, CRITIC_DIM, device=device, generator=g)
+        critic[:, OBS_DIM:OBS_DIM + 4] = 1.0 + 5.0 * torch.rand(n, 4, device=device, generator=g)
+        ac.update_normalization(obs, critic)
+        with torch.no_grad():
+            s = ac.sample(obs)
+            values = ac.evaluate(critic)
+        dones = (torch.rand(n, device=device, generator=g) < 0.01).float()
+        storage.add(obs=obs, critic=critic, actions=s.actions, rewards=torch.randn(n, device=device, generator=g),
+                    dones=dones, values=values, log_probs=s.log_prob, mu=s.mean, sigma=s.std)
+    return storage
+
+
+def sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize(device)
+
+
+def bench(n: int, device: str, repeats: int) -> dict:
+    dr = DomainRandomization()
+    low = [dr.trunk_mass.low + dr.payload.low, dr.hip_mass.low, dr.thigh_mass.low, dr.calf_mass.low]
+    high = [dr.trunk_mass.high + dr.payload.high, dr.hip_mass.high, dr.thigh_mass.high, dr.calf_mass.high]
+    torch.manual_seed(0)
+    ac = ActorCritic(NetworkCfg(), OBS_DIM, HISTORY, ETA_DIM, HEIGHT_DIM, ACTIONS, low, high).to(device)
+    cfg = PPOCfg()
+    storage = synthetic_rollout(ac, n, cfg.num_steps_per_env, device)
+    last_critic = torch.randn(n, CRITIC_DIM, device=device)
+    out = {"num_envs": n, "batch": storage.batch_size}
+    learners = {}
+    for name, graph in (("eager", False), ("graph", True)):
+        learner = PPO(copy.deepcopy(ac), dataclasses.replace(cfg, cuda_graph=graph), device,
+                      generator=torch.Generator(device=device).manual_seed(1))
+        learner.compute_returns(storage, last_critic)
+        learner.update(storage)  # warm-up (and, for the graph, its recording)
+        sync(device)
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            learner.update(storage)
+        sync(device)
+        out[f"{name}_s"] = (time.perf_counter() - t0) / repeats
+        out[f"{name}_recorded"] = learner._graph is not None
+        learners[name] = learner
+    diff = max((a - b).abs().max().item() for a, b in zip(learners["eager"].actor_critic.parameters(),
+                                                          learners["graph"].actor_critic.parameters(), strict=True))
+    out["max_weight_difference"] = diff
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, nargs="+", default=[4096, 8192])
+    p.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--repeats", type=int, default=5)
+    args = p.parse_args()
+    rows = [bench(n, args.device, args.repeats) for n in args.num_envs]
+    print(f"card: {card_name(args.device)}")
+    print("| worlds | samples per update | eager s/update | CUDA graph s/update | graph recorded | max weight difference |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['num_envs']} | {r['batch']:,} | {r['eager_s']:.4f} | {r['graph_s']:.4f} | {r['graph_recorded']} | "
+              f"{r['max_weight_difference']:.1e} |")
+
+
+if __name__ == "__main__":
+    main()
