@@ -390,9 +390,12 @@ class PPOCfg:
     normalize_mass_targets: bool = True
     empirical_normalization: bool = True
     # On CUDA, record one mini-batch step (gather, forward, losses, backward, clip, Adam) as a CUDA graph
-    # and replay it: the update is bound by kernel-launch overhead otherwise (benchmarks/RESULTS.md).
-    # Single process only, and when the batch splits into equal mini-batches; else the eager loop.
-    cuda_graph: bool = True
+    # and replay it: the eager update is bound by kernel-launch overhead (0.16 s per iteration at any
+    # world count on an H100, benchmarks/RESULTS.md). Single process only, and when the batch splits into
+    # equal mini-batches; else the eager loop. Off until measured on a GPU: its fixed-buffer path is
+    # checked on the CPU, the recording itself only by tests/test_learner.py on a CUDA machine (and
+    # benchmarks/ppo_update.py), which no session has run yet.
+    cuda_graph: bool = False
 
     def validate(self) -> None:
         if self.num_steps_per_env < 1 or self.num_mini_batches < 1 or self.num_learning_epochs < 1:

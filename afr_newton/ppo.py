@@ -108,9 +108,8 @@ class PPO:
     def _adam_kwargs(self) -> dict:
         # A tensor lr keeps the schedule on the device: on CUDA the fused kernel reads it there; on the
         # CPU the single-tensor path accepts it (foreach would refuse a tensor lr without capturable).
-        # capturable: the step may be recorded in a CUDA graph (step counts stay on the device).
-        if self.device.type == "cuda":
-            return {"fused": True, "capturable": True, "foreach": None}
+        if self.device.type == "cuda":  # capturable (step counts on the device) only for the recorded update
+            return {"fused": True, "capturable": bool(self.cfg.cuda_graph), "foreach": None}
         return {"fused": None, "capturable": False, "foreach": False}
 
     # -- learning rate -----------------------------------------------------------------------------

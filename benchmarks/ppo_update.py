@@ -1,8 +1,8 @@
 """PPO update benchmark: the learner's update alone, eager mini-batch loop against the CUDA-graph replay.
 
-A synthetic rollout with the env's dimensions (42-d observations x 5 frames, 265-d critic state, 12
-actions) and the default AFR networks and PPOCfg (5 epochs x 4 mini-batches); no simulator, so it runs in
-seconds. Checks that both paths give the same weights, then prints seconds per update and the card.
+A synthetic rollout with the env's dimensions (the ActorCritic defaults: 42-d observations x 5 frames,
+265-d critic state, 12 actions) and the default AFR networks and PPOCfg (5 epochs x 4 mini-batches); no
+simulator and no Warp (torch only), so it runs in seconds. Checks that both paths give the same weights, then prints seconds per update and the card.
 
     python benchmarks/ppo_update.py --num-envs 4096 8192
     python benchmarks/ppo_update.py --device cpu --num-envs 256 --repeats 2
@@ -18,12 +18,10 @@ import time
 import torch
 
 from afr_newton.config import DomainRandomization, NetworkCfg, PPOCfg
-from afr_newton.kernels.observations import CRITIC_DIM, ETA_DIM, HEIGHT_DIM, OBS_DIM
 from afr_newton.networks import ActorCritic
 from afr_newton.ppo import PPO
 from afr_newton.storage import RolloutStorage
 
-HISTORY, ACTIONS = 5, 12
 
 
 def card_name(device: str) -> str:
@@ -32,11 +30,12 @@ def card_name(device: str) -> str:
 
 def synthetic_rollout(ac: ActorCritic, n: int, steps: int, device: str) -> RolloutStorage:
     g = torch.Generator(device=device).manual_seed(0)
-    storage = RolloutStorage(n, steps, HISTORY * OBS_DIM, CRITIC_DIM, ACTIONS, device)
+    obs_dim = ac.history * ac.num_obs
+    storage = RolloutStorage(n, steps, obs_dim, ac.critic_dim, ac.num_actions, device)
     for _ in range(steps):
-        obs = torch.randn(n, HISTORY * OBS_DIM, device=device, generator=g)
-        critic = torch.randn(n, CRITIC_DIM, device=device, generator=g)
-        critic[:, OBS_DIM:OBS_DIM + 4] = 1.0 + 5.0 * torch.rand(n, 4, device=device, generator=g)
+        obs = torch.randn(n, obs_dim, device=device, generator=g)
+        critic = torch.randn(n, ac.critic_dim, device=device, generator=g)
+        critic[:, ac.num_obs:ac.num_obs + 4] = 1.0 + 5.0 * torch.rand(n, 4, device=device, generator=g)
         ac.update_normalization(obs, critic)
         with torch.no_grad():
             s = ac.sample(obs)
@@ -57,10 +56,10 @@ def bench(n: int, device: str, repeats: int) -> dict:
     low = [dr.trunk_mass.low + dr.payload.low, dr.hip_mass.low, dr.thigh_mass.low, dr.calf_mass.low]
     high = [dr.trunk_mass.high + dr.payload.high, dr.hip_mass.high, dr.thigh_mass.high, dr.calf_mass.high]
     torch.manual_seed(0)
-    ac = ActorCritic(NetworkCfg(), OBS_DIM, HISTORY, ETA_DIM, HEIGHT_DIM, ACTIONS, low, high).to(device)
+    ac = ActorCritic(NetworkCfg(), mass_low=low, mass_high=high).to(device)
     cfg = PPOCfg()
     storage = synthetic_rollout(ac, n, cfg.num_steps_per_env, device)
-    last_critic = torch.randn(n, CRITIC_DIM, device=device)
+    last_critic = torch.randn(n, ac.critic_dim, device=device)
     out = {"num_envs": n, "batch": storage.batch_size}
     learners = {}
     for name, graph in (("eager", False), ("graph", True)):
