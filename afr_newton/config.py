@@ -41,6 +41,10 @@ class RewardWeights:
 
 
 REWARD_TERMS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(RewardWeights))
+#: The Motor Control and Motion Smoothness terms of Table I: what the penalty curriculum scales.
+PENALTY_CURRICULUM_TERMS: tuple[str, ...] = (
+    "action", "joint_torques", "joint_acceleration", "joint_velocity", "angular_velocity_limit", "action_smoothing",
+)
 
 
 @dataclass
@@ -65,6 +69,13 @@ class RewardParams:
     scale_by_dt: bool = True
     # Contact-force threshold for "foot in contact" and "trunk touches", N.
     contact_force_threshold: float = 1.0
+    # Penalty curriculum (not in the paper; the curriculum factor k_c of Hwangbo et al. 2019 and of Lee et
+    # al. 2019, a quadruped recovery controller): in training iteration j the PENALTY_CURRICULUM_TERMS
+    # weights are multiplied by k_c = start ** (rate ** j), which rises from ``start`` towards 1
+    # (k_{j+1} = k_j ** rate). start = 1 (the default) keeps Table I's weights throughout. A lever for
+    # the open learning problem (benchmarks/RESULTS.md), not yet measured.
+    penalty_curriculum_start: float = 1.0
+    penalty_curriculum_rate: float = 0.997
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -262,8 +273,9 @@ class ContactCfg:
     soft_contact_margin: float = 0.01  # m
     # Substeps between CollisionPipeline passes. The solver re-evaluates every contact's distance from
     # the current body poses on each substep (Newton's fast path for an unchanged contact set), and
-    # pairs are detected within the shapes' 0.1 m gap, so a pass per policy step misses a contact only
-    # above 0.1 m / (collision_interval * sim_dt) = 5 m/s closing speed at the default. 1 = every substep.
+    # pairs are detected within the shapes' 0.1 m gap (Newton's default ModelBuilder.rigid_gap, which the
+    # scene keeps), so a pass per policy step misses a contact only above 0.1 m / (collision_interval *
+    # sim_dt) = 5 m/s closing speed at the default. 1 = every substep.
     # Newton's robot examples collide once per frame; measured in benchmarks/RESULTS.md.
     collision_interval: int = 4
 
@@ -320,6 +332,9 @@ class EnvCfg:
             raise ValueError("EnvCfg.action_scale must be > 0")
         if self.reward_params.upright_epsilon <= 0.0 or self.reward_params.target_height_sigma <= 0.0:
             raise ValueError("RewardParams.upright_epsilon and target_height_sigma must be > 0")
+        if not (0.0 < self.reward_params.penalty_curriculum_start <= 1.0
+                and 0.0 < self.reward_params.penalty_curriculum_rate <= 1.0):
+            raise ValueError("RewardParams.penalty_curriculum_start and penalty_curriculum_rate must be in (0, 1]")
         if not (0.0 < self.reward_params.soft_position_fraction <= 1.0):
             raise ValueError("RewardParams.soft_position_fraction must be in (0, 1]")
         if self.terrain.num_levels < 1 or self.terrain.tile_size <= 1.0:

@@ -48,7 +48,7 @@ import warp as wp
 
 import newton
 
-from .config import REWARD_TERMS, EnvCfg
+from .config import PENALTY_CURRICULUM_TERMS, REWARD_TERMS, EnvCfg
 from .kernels import (actuation, collision_zones, contacts, height_map, observations, randomization, resets, rewards,
                       state, terminations)
 from .kernels.observations import CRITIC_DIM, ETA_DIM, HEIGHT_DIM, OBS_DIM
@@ -172,6 +172,7 @@ class FallRecoveryEnv:
         self.soft_upper = arr(mid + half)
         w = cfg.rewards
         self.reward_weights = arr([getattr(w, name) for name in REWARD_TERMS])
+        self.penalty_scale = 1.0  # see set_penalty_scale
 
         # actions and torques
         self.actions_in = z(n, nj)
@@ -645,6 +646,16 @@ class FallRecoveryEnv:
             self._clear_episodes(mask)
             self.world_mask.zero_()
             self._observe_new_episodes(mask)
+
+    def set_penalty_scale(self, k: float) -> None:
+        """From the next step on, weight the PENALTY_CURRICULUM_TERMS of Table I by k x their configured
+        weight (0 < k <= 1; 1 restores them). Written in place, so captured graphs see it."""
+        if not 0.0 < k <= 1.0:
+            raise ValueError(f"penalty scale must be in (0, 1], got {k!r}")
+        w = self.cfg.rewards
+        weights = [getattr(w, n) * (k if n in PENALTY_CURRICULUM_TERMS else 1.0) for n in REWARD_TERMS]
+        self.reward_weights.assign(np.asarray(weights, dtype=np.float32))
+        self.penalty_scale = float(k)
 
     def lowest_clearance(self) -> np.ndarray:
         """Per world, the smallest gap [m] between a robot collision shape and the terrain below it."""

@@ -35,6 +35,12 @@ def mass_bounds(cfg: TrainCfg, nominal_masses) -> tuple[list[float], list[float]
     return low, high
 
 
+def penalty_scale(iteration: int, start: float, rate: float) -> float:
+    """The penalty curriculum factor k_c = start ** (rate ** iteration): k_0 = start, k_{j+1} = k_j ** rate
+    (RewardParams.penalty_curriculum_start / _rate); a function of the iteration, so resuming continues it."""
+    return float(start ** (rate ** iteration))
+
+
 def build_actor_critic(cfg: TrainCfg, env, device) -> ActorCritic:
     low, high = mass_bounds(cfg, env.spec.nominal_masses)
     return ActorCritic(
@@ -152,8 +158,12 @@ class OnPolicyRunner:
         """Run ``iterations`` more iterations. Returns the per-iteration log rows."""
         every = checkpoint_every or self.cfg.save_interval
         end = self.iteration + iterations
+        rp = self.cfg.env.reward_params
         while self.iteration < end:
             t0 = time.perf_counter()
+            if rp.penalty_curriculum_start < 1.0:
+                self.env.set_penalty_scale(penalty_scale(self.iteration, rp.penalty_curriculum_start,
+                                                         rp.penalty_curriculum_rate))
             self.stats.clear()
             self.rollout()
             # read the device counters once per rollout, before learning from it: an overflow raises here
@@ -196,6 +206,7 @@ class OnPolicyRunner:
         row["mean_level"] = float(lv[:nt].sum() / max(lv[nt:].sum(), 1.0))
         for k, name in enumerate(self.env.terrain.types):
             row[f"level/{name}"] = float(lv[k] / max(lv[nt + k], 1.0))
+        row["penalty_scale"] = float(getattr(self.env, "penalty_scale", 1.0))
         row["steps_per_s"] = steps * self.world_size / max(t2 - t0, 1e-9)
         row["collection_s"] = t1 - t0
         row["learning_s"] = t2 - t1

@@ -9,9 +9,9 @@ import torch
 from conftest import flat_cfg
 
 from afr_newton.checkpoint import CheckpointError, load_checkpoint
-from afr_newton.config import TrainCfg
+from afr_newton.config import PENALTY_CURRICULUM_TERMS, REWARD_TERMS, TrainCfg
 from afr_newton.env import FallRecoveryEnv
-from afr_newton.runner import OnPolicyRunner
+from afr_newton.runner import OnPolicyRunner, penalty_scale
 
 
 def small_train_cfg(num_envs=8, steps=8, variant="afr") -> TrainCfg:
@@ -123,6 +123,33 @@ def test_rsl_rl_ppo_runs_on_our_env(small_env):
     runner.learn(2)
     after = runner.alg.actor.state_dict()
     assert any((after[k] - v).abs().max() > 0 for k, v in before.items())
+
+
+def test_penalty_curriculum_scales_exactly_the_motor_and_smoothness_terms():
+    """Two identical envs stepped with the same actions: with the penalty scale at 0.25 the six Motor
+    Control and Motion Smoothness columns of the reward tensor are 0.25 x the others', every other column
+    is unchanged; and the runner sets k_c = start ** (rate ** iteration) at each iteration."""
+    envs = [FallRecoveryEnv(flat_cfg(4, seed=3)) for _ in range(2)]
+    envs[1].set_penalty_scale(0.25)
+    scaled = [REWARD_TERMS.index(n) for n in PENALTY_CURRICULUM_TERMS]
+    kept = [i for i in range(len(REWARD_TERMS)) if i not in scaled]
+    g = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        a = torch.randn(4, 12, generator=g)
+        (*_, info_a), (*_, info_b) = envs[0].step(a), envs[1].step(a)
+        ta, tb = info_a["reward_terms"].clone(), info_b["reward_terms"].clone()
+        torch.testing.assert_close(tb[:, scaled], 0.25 * ta[:, scaled])
+        torch.testing.assert_close(tb[:, kept], ta[:, kept])
+    assert (ta[:, scaled].abs() > 0).any()  # the random actions do pay these penalties
+    with pytest.raises(ValueError, match="penalty scale"):
+        envs[0].set_penalty_scale(0.0)
+
+    cfg = small_train_cfg()
+    cfg.env.reward_params = dataclasses.replace(cfg.env.reward_params, penalty_curriculum_start=0.25,
+                                                penalty_curriculum_rate=0.5)
+    rows = OnPolicyRunner(FallRecoveryEnv(cfg.env), cfg).learn(3)
+    assert [r["penalty_scale"] for r in rows] == pytest.approx([0.25, 0.5, 0.25 ** 0.25])
+    assert penalty_scale(0, 1.0, 0.997) == 1.0
 
 
 def test_learning_raises_the_upright_fraction():
