@@ -114,10 +114,10 @@ class DomainRandomization:
     # Our choice (benchmarks/RESULTS.md): the rigid-body draws (link masses, payload, CoM, friction) are
     # renewed only for worlds that reset on one policy step in rigid_body_interval (pseudo-randomly
     # chosen steps, env.rigid_draw_due); a world that resets on another step keeps its previous draw for
-    # the new episode (gains and motor strength are drawn at every reset). Every episode still runs on one consistent draw, never changed mid-episode. The
-    # reason is cost: Newton re-derives MuJoCo's mass-dependent constants for all worlds on every
-    # such step, which at 4096 worlds was the whole gap between the env and raw physics. 1 = a fresh
-    # rigid-body draw at every reset.
+    # the new episode (gains and motor strength are drawn at every reset). Every episode still runs on
+    # one consistent draw, never changed mid-episode. The reason is cost: Newton re-derives MuJoCo's
+    # mass-dependent constants for all worlds on every such step, which at 4096 worlds was the whole gap
+    # between the env and raw physics. 1 = a fresh rigid-body draw at every reset.
     rigid_body_interval: int = 24
 
     def validate(self) -> None:

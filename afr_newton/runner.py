@@ -206,7 +206,7 @@ class OnPolicyRunner:
         row["mean_level"] = float(lv[:nt].sum() / max(lv[nt:].sum(), 1.0))
         for k, name in enumerate(self.env.terrain.types):
             row[f"level/{name}"] = float(lv[k] / max(lv[nt + k], 1.0))
-        row["penalty_scale"] = float(getattr(self.env, "penalty_scale", 1.0))
+        row["penalty_scale"] = self.env.penalty_scale
         row["steps_per_s"] = steps * self.world_size / max(t2 - t0, 1e-9)
         row["collection_s"] = t1 - t0
         row["learning_s"] = t2 - t1

@@ -32,7 +32,7 @@ import warp as wp
 wp.config.quiet = True
 wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no per-module load lines
 
-from afr_newton.config import TerrainCfg, TrainCfg, apply_override  # noqa: E402
+from afr_newton.config import TrainCfg, apply_override  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.runner import OnPolicyRunner  # noqa: E402
 
@@ -138,7 +138,7 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
         apply_override(cfg, assignment)
     cfg.env.num_envs = n
     cfg.env.device = device
-    cfg.env.terrain = TerrainCfg(types=(terrain,))
+    cfg.env.terrain = dataclasses.replace(cfg.env.terrain, types=(terrain,))  # keeps --set env.terrain.*
     if collision is not None:
         cfg.env.terrain.collision = collision
     t0 = time.perf_counter()
@@ -187,7 +187,6 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
 
     no_notify_s = float("nan")
     if ablate_notify:  # profile aid: the env step without re-deriving MuJoCo's mass-dependent constants
-        notify = env.scene.solver.notify_model_changed
         env.scene.solver.notify_model_changed = lambda flags: None
         env._graphs.clear()
         warm_graphs(env, actions)

@@ -396,6 +396,10 @@ def _assert_same_learners(a, b, stats_a, stats_b, atol):
         torch.testing.assert_close(stats_a[k], stats_b[k], atol=atol, rtol=atol)
     for pa, pb in zip(a.actor_critic.parameters(), b.actor_critic.parameters(), strict=True):
         torch.testing.assert_close(pa, pb, atol=atol, rtol=atol)
+        sa, sb = a.optimizer.state[pa], b.optimizer.state[pb]  # Adam moments and step counts
+        assert sa.keys() == sb.keys() and sa
+        for k in sa:
+            torch.testing.assert_close(sa[k], sb[k], atol=atol, rtol=atol)
 
 
 def test_fixed_buffer_update_equals_the_mini_batch_loop():

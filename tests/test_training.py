@@ -126,9 +126,9 @@ def test_rsl_rl_ppo_runs_on_our_env(small_env):
 
 
 def test_penalty_curriculum_scales_exactly_the_motor_and_smoothness_terms():
-    """Two identical envs stepped with the same actions: with the penalty scale at 0.25 the six Motor
-    Control and Motion Smoothness columns of the reward tensor are 0.25 x the others', every other column
-    is unchanged; and the runner sets k_c = start ** (rate ** iteration) at each iteration."""
+    """Two identical envs stepped with the same actions, one with the penalty scale at 0.25: its six Motor
+    Control and Motion Smoothness reward columns are 0.25 x the other env's, every other column is
+    unchanged; and the runner sets k_c = start ** (rate ** iteration) at each iteration."""
     envs = [FallRecoveryEnv(flat_cfg(4, seed=3)) for _ in range(2)]
     envs[1].set_penalty_scale(0.25)
     scaled = [REWARD_TERMS.index(n) for n in PENALTY_CURRICULUM_TERMS]
