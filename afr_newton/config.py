@@ -67,6 +67,10 @@ class RewardParams:
     # Multiply every weighted term by the policy dt (legged_gym convention, which the MoRAL reward
     # set the paper inherits from follows): keeps returns O(10) so the value function trains well.
     scale_by_dt: bool = True
+    # Clip the summed reward of a step at zero (legged_gym's ``only_positive_rewards``, True in its
+    # default config: "avoids early termination problems"). The paper is silent; the per-term logs stay
+    # unclipped.
+    only_positive_rewards: bool = False
     # Contact-force threshold for "foot in contact" and "trunk touches", N.
     contact_force_threshold: float = 1.0
     # Penalty curriculum (not in the paper; the curriculum factor k_c of Hwangbo et al. 2019 and of Lee et
@@ -250,6 +254,10 @@ class SuccessCfg:
     max_lin_speed: float = 0.3  # m/s
     max_ang_speed: float = 0.5  # rad/s
     hold_steps: int = 100  # Implementation Details: 100 consecutive steps of stable standing
+    # Logging only (the runner's ``upright_fraction``): an episode that ends with g_z <= this (tilt under
+    # ~26 deg) counts as ending upright. Fixed, unlike RewardParams.upright_epsilon, so that runs with
+    # different reward settings compare; -0.9 is what the default epsilon 0.1 gates.
+    upright_gravity_z: float = -0.9
 
 
 @dataclass
@@ -326,6 +334,9 @@ class EnvCfg:
             raise ValueError("EnvCfg.sim_dt must be > 0 and EnvCfg.decimation >= 1")
         if self.episode_length < 1 or self.success.hold_steps < 1:
             raise ValueError("EnvCfg.episode_length and SuccessCfg.hold_steps must be >= 1")
+        if not -1.0 <= self.success.upright_gravity_z < 0.0:
+            raise ValueError(f"SuccessCfg.upright_gravity_z must be in [-1, 0) (g_z of an upright base is -1), "
+                             f"got {self.success.upright_gravity_z}")
         if self.history_length < 1:
             raise ValueError("EnvCfg.history_length must be >= 1")
         if self.action_scale <= 0.0:

@@ -496,7 +496,7 @@ class FallRecoveryEnv:
             self.torques, self.actions, self.actions_prev, self.actions_prev2, self.q_stand, self.soft_lower,
             self.soft_upper, self.qd_max, self.reward_weights, rp.upright_epsilon, self.spec.nominal_height,
             rp.target_height_sigma, rp.joint_velocity_soft_fraction, rp.joint_velocity_excess_clip,
-            cfg.policy_dt, cfg.policy_dt if rp.scale_by_dt else 1.0, self.valid,
+            cfg.policy_dt, cfg.policy_dt if rp.scale_by_dt else 1.0, int(rp.only_positive_rewards), self.valid,
             self.terms, self.reward, self.episode_sums,
         ])
         self._launch(_record_episode_kernel, (n, len(REWARD_TERMS)), [self.done, self.episode_sums, self.final_sums])

@@ -1,8 +1,11 @@
 """Evaluation: success rate and recovery time per terrain (the paper's Table III), measured directly from
 the env's stable-standing test, never from the reward; torque profiles; zero-shot transfer to other robots.
 
-Every world runs exactly one episode from its own random supine start; difficulty levels are drawn
-uniformly over the full range (no curriculum) with evaluation seeds distinct from training's.
+Every world runs exactly one episode from its own random supine start (the paper's start poses, the
+default ``ResetCfg``, whatever start poses the policy was trained from); difficulty levels are drawn
+uniformly over the full range (no curriculum) with evaluation seeds distinct from training's. Besides
+success, each row counts the episodes that ended upright (``SuccessCfg.upright_gravity_z``), successes
+among them: upright minus successes is rolled over but not standing still.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .config import TerrainCfg, randomization_preset
+from .config import EnvCfg, ResetCfg, TerrainCfg, randomization_preset
 from .export import load_policy
 
 
@@ -25,10 +28,15 @@ class TerrainResult:
     episodes: int
     successes: int
     recovery_times: list[float] = field(default_factory=list)
+    upright: int = 0  # episodes that ended upright (successes included)
 
     @property
     def success_rate(self) -> float:
         return self.successes / max(self.episodes, 1)
+
+    @property
+    def upright_rate(self) -> float:
+        return self.upright / max(self.episodes, 1)
 
     @property
     def mean_recovery_time(self) -> float:
@@ -44,24 +52,36 @@ class EvalResult:
 
     def table(self) -> str:
         lines = [f"robot {self.robot}, policy {self.variant}",
-                 "| terrain | episodes | success rate | recovery time [s] |", "|---|---|---|---|"]
+                 "| terrain | episodes | success rate | recovery time [s] | ended upright |", "|---|---|---|---|---|"]
         for r in self.rows:
-            lines.append(f"| {r.terrain} | {r.episodes} | {100 * r.success_rate:.0f}% | {r.mean_recovery_time:.2f} |")
+            lines.append(f"| {r.terrain} | {r.episodes} | {100 * r.success_rate:.0f}% | {r.mean_recovery_time:.2f} | "
+                         f"{100 * r.upright_rate:.0f}% |")
         return "\n".join(lines)
 
     def to_json(self) -> dict:
         return {"robot": self.robot, "variant": self.variant, "rows": [
             {"terrain": r.terrain, "episodes": r.episodes, "success_rate": r.success_rate,
-             "recovery_time_s": r.mean_recovery_time} for r in self.rows]}
+             "recovery_time_s": r.mean_recovery_time, "upright_rate": r.upright_rate} for r in self.rows]}
 
 
-def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int | None = None):
-    """Run every world to the end of its first episode. Returns (success (N,), recovery time (N,),
-    torques of ``torque_world`` (T, 12))."""
+@dataclass
+class Episodes:
+    """One episode per world, as ``run_episodes`` saw them (NumPy arrays of shape (N,) unless noted)."""
+
+    success: np.ndarray  # passed the stable-standing test
+    recovery_time: np.ndarray  # s, NaN where no success
+    final_gravity_z: np.ndarray  # g_z of the base at the episode's end (-1 = level, right side up)
+    torques: np.ndarray  # (T, 12) applied torques of one world [N m]
+
+
+def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int | None = None) -> Episodes:
+    """Run every world to the end of its first episode (or ``max_steps``; a world still running then
+    reports its pose at that step)."""
     n = env.num_envs
     finished = torch.zeros(n, dtype=torch.bool, device=env.torch_device)
     success = torch.zeros(n, dtype=torch.bool, device=env.torch_device)
     rtime = torch.full((n,), float("nan"), device=env.torch_device)
+    final_gz = torch.full((n,), float("nan"), device=env.torch_device)
     torques = []
     env.reset()
     _, hist, _ = env.get_observations()
@@ -75,10 +95,32 @@ def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int
             new = done & ~finished
             success |= new & info["successes"]
             rtime = torch.where(new & info["successes"], info["recovery_time"], rtime)
+            final_gz = torch.where(new, info["terminal_gravity"][:, 2], final_gz)
             finished |= done
             if bool(finished.all()):
                 break
-    return success.cpu().numpy(), rtime.cpu().numpy(), np.asarray(torques)
+    final_gz = torch.where(finished, final_gz, info["terminal_gravity"][:, 2])
+    return Episodes(success.cpu().numpy(), rtime.cpu().numpy(), final_gz.cpu().numpy(), np.asarray(torques))
+
+
+def evaluation_env_cfg(train_env: EnvCfg, *, terrains=("all",), episodes: int = 50, robot: str | None = None,
+                       device: str = "cpu", seed: int = 1000, randomization: str = "payload",
+                       num_levels: int = 10) -> EnvCfg:
+    """The env of an evaluation: the policy's training env with ``episodes`` worlds per terrain, levels
+    fixed over the whole range (no curriculum), the ``randomization`` preset, the evaluation seed and the
+    paper's supine starts (the default ``ResetCfg``, whatever the policy was trained from)."""
+    from .terrain import resolve_types
+
+    env_cfg = dataclasses.replace(train_env)
+    if robot is not None:
+        env_cfg.robot = robot
+    env_cfg.device = device
+    env_cfg.seed = seed
+    env_cfg.randomization = randomization_preset(randomization)
+    env_cfg.reset = ResetCfg()  # Table III: recovery from the paper's supine starts
+    env_cfg.terrain = TerrainCfg(types=tuple(terrains), num_levels=num_levels, curriculum=False, seed=seed)
+    env_cfg.num_envs = episodes * len(resolve_types(env_cfg.terrain.types))
+    return env_cfg
 
 
 def evaluate_checkpoint(checkpoint, *, terrains=("all",), episodes: int = 50, robot: str | None = None,
@@ -87,27 +129,18 @@ def evaluate_checkpoint(checkpoint, *, terrains=("all",), episodes: int = 50, ro
     from .env import FallRecoveryEnv
 
     ac, cfg = load_policy(checkpoint, device=device)
-    env_cfg = dataclasses.replace(cfg.env)
-    if robot is not None:
-        env_cfg.robot = robot
-    env_cfg.device = device
-    env_cfg.seed = seed
-    env_cfg.randomization = randomization_preset(randomization)
-    env_cfg.terrain = TerrainCfg(types=tuple(terrains), num_levels=num_levels, curriculum=False, seed=seed)
-    probe = TerrainCfg(types=tuple(terrains))
-    from .terrain import resolve_types
-
-    types = resolve_types(probe.types)
-    env_cfg.num_envs = episodes * len(types)
+    env_cfg = evaluation_env_cfg(cfg.env, terrains=terrains, episodes=episodes, robot=robot, device=device,
+                                 seed=seed, randomization=randomization, num_levels=num_levels)
     env = FallRecoveryEnv(env_cfg)
-    success, rtime, torques = run_episodes(env, ac.act_inference)
+    ep = run_episodes(env, ac.act_inference)
+    upright = ep.final_gravity_z <= env_cfg.success.upright_gravity_z
     type_of = env.info["terrain_types"].cpu().numpy()
     rows = []
     for k, name in enumerate(env.terrain.types):
         sel = type_of == k
-        rows.append(TerrainResult(name, int(sel.sum()), int(success[sel].sum()),
-                                  [float(t) for t in rtime[sel & success]]))
-    result = EvalResult(env_cfg.robot, cfg.network.variant, rows, torques)
+        rows.append(TerrainResult(name, int(sel.sum()), int(ep.success[sel].sum()),
+                                  [float(t) for t in ep.recovery_time[sel & ep.success]], int(upright[sel].sum())))
+    result = EvalResult(env_cfg.robot, cfg.network.variant, rows, ep.torques)
     if out_dir is not None:
         write_result(result, out_dir, dt=env.policy_dt)
     return result

@@ -64,12 +64,12 @@ class EpisodeStats:
     def clear(self):
         self.buf.zero_()
 
-    def add_step(self, rewards, dones, info, upright_eps: float):
+    def add_step(self, rewards, dones, info, upright_gravity_z: float):
         nt = len(REWARD_TERMS)
         d = (dones & ~info["nonfinite"]).to(torch.float64)  # non-finite resets are not episodes
         succ = info["successes"].to(torch.float64) * d
         g = info["terminal_gravity"]  # the pose the episode ended in, not the new start
-        upright = ((g[:, 2] + 1.0).abs() < upright_eps).to(torch.float64) * d
+        upright = (g[:, 2] <= upright_gravity_z).to(torch.float64) * d
         b = self.buf
         b[0] += d.sum()
         b[1] += succ.sum()
@@ -86,16 +86,16 @@ class EpisodeStats:
     def summary(self, type_names) -> dict[str, float]:
         nt = len(REWARD_TERMS)
         v = self.buf.cpu().numpy()
-        eps = max(v[0], 1.0)
+        episodes = max(v[0], 1.0)
         out = {
             "episodes": float(v[0]),
-            "success_rate": float(v[1] / eps),
+            "success_rate": float(v[1] / episodes),
             "recovery_time": float(v[2] / max(v[1], 1.0)),
-            "upright_fraction": float(v[3] / eps),
+            "upright_fraction": float(v[3] / episodes),
             "mean_reward": float(v[5] / max(v[4], 1.0)),
         }
         for k, name in enumerate(REWARD_TERMS):
-            out[f"reward/{name}"] = float(v[6 + k] / eps)
+            out[f"reward/{name}"] = float(v[6 + k] / episodes)
         o = 6 + nt
         for k, name in enumerate(type_names):
             out[f"success/{name}"] = float(v[o + self.num_types + k] / max(v[o + k], 1.0))
@@ -133,7 +133,7 @@ class OnPolicyRunner:
     # ----------------------------------------------------------------------------------------------
     def rollout(self) -> None:
         env, ac, st = self.env, self.ac, self.storage
-        eps = self.cfg.env.reward_params.upright_epsilon
+        upright_gz = self.cfg.env.success.upright_gravity_z
         _, hist, critic = env.get_observations()
         with torch.no_grad():
             for _ in range(self.cfg.ppo.num_steps_per_env):
@@ -149,7 +149,7 @@ class OnPolicyRunner:
                 st.add(obs=obs_hist_in, critic=critic_in, actions=sample.actions, rewards=rewards, dones=dones,
                        values=values, log_probs=sample.log_prob, mu=sample.mean, sigma=sample.std,
                        bootstrap=bootstrap, bootstrap_values=bootstrap_values)
-                self.stats.add_step(rewards, dones, info, eps)
+                self.stats.add_step(rewards, dones, info, upright_gz)
                 critic = critic_next
             self.alg.compute_returns(st, critic)
 

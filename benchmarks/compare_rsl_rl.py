@@ -1,5 +1,5 @@
 """Same env, same budget: afr-newton's PPO against rsl_rl's PPO (rsl-rl-lib), on the upright fraction at
-episode end (|g_z + 1| < eps), the measure the learning test uses.
+episode end (g_z <= SuccessCfg.upright_gravity_z), the measure the learning test uses.
 
     python benchmarks/compare_rsl_rl.py --iterations 100 --num-envs 64 --device cpu
 """
@@ -47,7 +47,7 @@ def rsl(args) -> list[float]:
     cfg = make_cfg(args.num_envs, args.device, "ppo")
     env = FallRecoveryEnv(cfg.env)
     venv = make_vec_env(env)
-    eps = cfg.env.reward_params.upright_epsilon
+    upright_gz = cfg.env.success.upright_gravity_z
     fractions, acc = [], [0.0, 0.0]
     step = venv.step
 
@@ -56,7 +56,7 @@ def rsl(args) -> list[float]:
         done = out[2].bool()
         if bool(done.any()):
             g = env.info["terminal_gravity"][done]
-            acc[0] += float(((g[:, 2] + 1.0).abs() < eps).sum())
+            acc[0] += float((g[:, 2] <= upright_gz).sum())
             acc[1] += float(done.sum())
             if acc[1] >= args.num_envs:  # one batch of episode ends
                 fractions.append(acc[0] / acc[1])

@@ -38,6 +38,7 @@ def test_train_resume_evaluate(tmp_path, capsys):
                  "--out", str(out)]) == 0
     result = json.loads((out / "evaluation.json").read_text())
     assert result["rows"][0]["terrain"] == "flat" and result["rows"][0]["episodes"] == 2
+    assert 0.0 <= result["rows"][0]["upright_rate"] <= 1.0 and "ended upright" in (out / "evaluation.md").read_text()
     assert (out / "torques.csv").exists()
     # the viser viewer, bound to localhost, recording its playback
     import socket

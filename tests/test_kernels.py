@@ -58,7 +58,8 @@ def reward_reference(d, weights, p):
     return terms * weights[None, :] * p["scale"]
 
 
-def test_reward_terms_match_numpy():
+@pytest.mark.parametrize("only_positive", [0, 1])
+def test_reward_terms_match_numpy(only_positive):
     n = 257
     g = RNG.normal(size=(n, 3))
     g /= np.linalg.norm(g, axis=1, keepdims=True)
@@ -81,6 +82,10 @@ def test_reward_terms_match_numpy():
         "qd_max": RNG.uniform(15, 30, 12).astype(np.float32),
     }
     d["q"][:, :3] = d["q_stand"][:3] + 0.1 * RNG.normal(size=(n, 3))  # posture term away from 0
+    calm = slice(0, n // 6)  # upright, still robots near the stand pose: a positive total reward
+    d["q"][calm] = d["q_stand"] + 0.05 * RNG.normal(size=(n // 6, 12))
+    for k in ("qd", "qd_prev", "tau", "a", "a1", "a2"):
+        d[k][calm] *= 0.01
     p = dict(eps=0.1, h_target=0.32, sigma=1.0, frac=0.8, clip=1.0, dt=0.02, scale=0.02)
     weights = np.array([getattr(RewardWeights(), k) for k in REWARD_TERMS], dtype=np.float32)
     terms = wp.zeros((n, 13), dtype=float, device=DEV)
@@ -95,7 +100,7 @@ def test_reward_terms_match_numpy():
             wpa(d["g"], wp.vec3), wpa(d["h"]), wpa(d["feet"]), wpa(d["trunk"]), wpa(d["q"]), wpa(d["qd"]),
             wpa(d["qd_prev"]), wpa(d["tau"]), wpa(d["a"]), wpa(d["a1"]), wpa(d["a2"]), wpa(d["q_stand"]),
             wpa(d["lo"]), wpa(d["hi"]), wpa(d["qd_max"]), wpa(weights), p["eps"], p["h_target"], p["sigma"],
-            p["frac"], p["clip"], p["dt"], p["scale"], wp.array(valid, dtype=int, device=DEV),
+            p["frac"], p["clip"], p["dt"], p["scale"], only_positive, wp.array(valid, dtype=int, device=DEV),
             terms, reward, sums,
         ],
         device=DEV,
@@ -104,8 +109,10 @@ def test_reward_terms_match_numpy():
     ref[5] = 0.0
     got = terms.numpy()
     np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6)
-    np.testing.assert_allclose(reward.numpy(), ref.sum(1), rtol=2e-4, atol=1e-5)
-    np.testing.assert_allclose(sums.numpy(), ref, rtol=2e-4, atol=1e-6)
+    total = np.maximum(ref.sum(1), 0.0) if only_positive else ref.sum(1)
+    np.testing.assert_allclose(reward.numpy(), total, rtol=2e-4, atol=1e-5)
+    np.testing.assert_allclose(sums.numpy(), ref, rtol=2e-4, atol=1e-6)  # the terms stay unclipped
+    assert (ref.sum(1) < 0).sum() >= n // 4 and (ref.sum(1) > 0).sum() >= n // 10  # both signs occur
     # the gated posture term is really gated and really paid
     assert (got[:, 4] > 0).sum() >= n // 4 and (got[:, 4] == 0).sum() >= n // 3
 

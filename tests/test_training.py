@@ -11,7 +11,7 @@ from conftest import flat_cfg
 from afr_newton.checkpoint import CheckpointError, load_checkpoint
 from afr_newton.config import PENALTY_CURRICULUM_TERMS, REWARD_TERMS, TrainCfg
 from afr_newton.env import FallRecoveryEnv
-from afr_newton.runner import OnPolicyRunner, penalty_scale
+from afr_newton.runner import EpisodeStats, OnPolicyRunner, penalty_scale
 
 
 def small_train_cfg(num_envs=8, steps=8, variant="afr") -> TrainCfg:
@@ -123,6 +123,29 @@ def test_rsl_rl_ppo_runs_on_our_env(small_env):
     runner.learn(2)
     after = runner.alg.actor.state_dict()
     assert any((after[k] - v).abs().max() > 0 for k, v in before.items())
+
+
+def test_episode_stats_count_upright_ends_by_the_fixed_tilt_not_the_reward_eps():
+    """upright_fraction counts finished episodes whose terminal g_z <= the threshold (whatever the reward's
+    epsilon); worlds reset for non-finite physics are no episodes; successes and recovery time per episode."""
+    gz = torch.tensor([-1.0, -0.95, -0.89, 0.0, 1.0, -1.0])
+    g = torch.stack((torch.sqrt(1 - gz.square()), torch.zeros(6), gz), dim=1)
+    info = {
+        "terminal_gravity": g, "nonfinite": torch.tensor([False, False, False, False, False, True]),
+        "successes": torch.tensor([True, False, False, False, False, False]),
+        "recovery_time": torch.tensor([1.5, 0, 0, 0, 0, 0]), "terrain_types": torch.zeros(6, dtype=torch.int32),
+        "episode_sums": torch.zeros(6, len(REWARD_TERMS)),
+    }
+    dones = torch.tensor([True, True, True, True, False, True])
+    stats = EpisodeStats(1, "cpu")
+    stats.add_step(torch.zeros(6), dones, info, upright_gravity_z=-0.9)
+    row = stats.summary(["flat"])
+    assert row["episodes"] == 4  # world 4 is not done, world 5 was reset for non-finite physics
+    assert row["upright_fraction"] == pytest.approx(2 / 4)  # g_z -1 and -0.95, not -0.89
+    assert row["success_rate"] == pytest.approx(1 / 4) and row["recovery_time"] == pytest.approx(1.5)
+    stats.clear()
+    stats.add_step(torch.zeros(6), dones, info, upright_gravity_z=-0.99)
+    assert stats.summary(["flat"])["upright_fraction"] == pytest.approx(1 / 4)
 
 
 def test_penalty_curriculum_scales_exactly_the_motor_and_smoothness_terms():

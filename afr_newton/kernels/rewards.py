@@ -1,7 +1,8 @@
 """The 13 reward terms of Table I, one ``@wp.func`` each, composed by one kernel.
 
 ``reward_kernel`` writes the weighted (and, with ``RewardParams.scale_by_dt``, dt-scaled) contribution
-of each term into ``terms[w, k]`` in the order of ``config.REWARD_TERMS`` and their sum into ``reward``.
+of each term into ``terms[w, k]`` in the order of ``config.REWARD_TERMS`` and their sum into ``reward``
+(clipped at zero with ``RewardParams.only_positive_rewards``; ``terms`` and the episode sums stay unclipped).
 """
 
 import warp as wp
@@ -59,6 +60,7 @@ def reward_kernel(
     vel_excess_clip: float,
     dt: float,
     reward_scale: float,
+    only_positive: int,
     valid: wp.array[int],
     # outputs
     terms: wp.array2d[float],
@@ -66,7 +68,8 @@ def reward_kernel(
     episode_sums: wp.array2d[float],
 ):
     """``dt`` is the policy step [s] (for the joint acceleration); ``reward_scale`` multiplies every
-    weighted term (dt or 1). A world with ``valid[w] == 0`` (non-finite physics) gets zeros."""
+    weighted term (dt or 1). With ``only_positive`` != 0 the total (not the terms) is clipped at zero
+    (``RewardParams.only_positive_rewards``). A world with ``valid[w] == 0`` (non-finite physics) gets zeros."""
     w = wp.tid()
     if valid[w] == 0:
         for k in range(NUM_TERMS):
@@ -128,4 +131,6 @@ def reward_kernel(
         terms[w, k] = c
         episode_sums[w, k] = episode_sums[w, k] + c
         total += c
+    if only_positive != 0:
+        total = wp.max(total, 0.0)
     reward[w] = total

@@ -1,0 +1,37 @@
+"""Evaluation (Table III): one episode per world, outcomes read from the env's own tests."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import flat_cfg
+
+from afr_newton.config import ResetCfg, TrainCfg
+from afr_newton.env import FallRecoveryEnv
+from afr_newton.evaluate import evaluation_env_cfg, run_episodes
+
+
+def test_a_standing_robot_succeeds_and_a_supine_one_does_not(stand_env):
+    env = stand_env
+    stand = env.actions_for_pose(env.spec.q_stand)
+    ep = run_episodes(env, lambda hist: stand, max_steps=env.cfg.success.hold_steps + 60)
+    assert ep.success.all() and np.isfinite(ep.recovery_time).all()
+    assert (ep.final_gravity_z < -0.99).all() and len(ep.torques) > env.cfg.success.hold_steps
+
+    supine = FallRecoveryEnv(flat_cfg(4))
+    fold = supine.actions_for_pose(supine.spec.q_init)
+    ep = run_episodes(supine, lambda hist: fold, max_steps=10, torque_world=None)
+    assert not ep.success.any() and np.isnan(ep.recovery_time).all()
+    assert (ep.final_gravity_z > np.cos(np.radians(ResetCfg().max_tilt_deg)) - 0.1).all()  # still on its back
+    assert len(ep.torques) == 0
+
+
+def test_evaluation_starts_supine_whatever_the_training_starts():
+    train = TrainCfg().env
+    train.reset = dataclasses.replace(train.reset, max_tilt_deg=180.0, joint_noise=0.5)
+    env_cfg = evaluation_env_cfg(train, terrains=("flat", "stairs"), episodes=3, seed=7)
+    assert env_cfg.reset == ResetCfg() and env_cfg.num_envs == 6 and env_cfg.seed == 7
+    assert not env_cfg.terrain.curriculum and env_cfg.terrain.types == ("flat", "stairs")
+    assert train.reset.max_tilt_deg == 180.0  # the training config is left alone
+    with pytest.raises(ValueError, match="unknown terrain"):
+        evaluation_env_cfg(train, terrains=("lava",))
