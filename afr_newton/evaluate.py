@@ -118,6 +118,7 @@ def evaluation_env_cfg(train_env: EnvCfg, *, terrains=("all",), episodes: int = 
     env_cfg.seed = seed
     env_cfg.randomization = randomization_preset(randomization)
     env_cfg.reset = ResetCfg()  # Table III: recovery from the paper's supine starts
+    env_cfg.spawn_upright = False
     env_cfg.terrain = TerrainCfg(types=tuple(terrains), num_levels=num_levels, curriculum=False, seed=seed)
     env_cfg.num_envs = episodes * len(resolve_types(env_cfg.terrain.types))
     return env_cfg

@@ -4,11 +4,12 @@ episodes that end upright (``SuccessCfg.upright_gravity_z``, fixed whatever the 
 after training, success and "ended upright" of one episode per world from supine starts, mean actions,
 with Table III's randomization (the ``payload`` preset, as ``afr-newton evaluate``).
 
-Each ``--arm`` is ``name`` or ``name:path=value,path=value`` (any config field, as ``--set``):
+Each ``--arm`` is ``name`` or ``name:path=value;path=value`` (any config field, as ``--set``; values
+may hold commas, as ranges and tuples do):
 
     python benchmarks/learning_ab.py --device cpu --num-envs 64 --iterations 300 --terrain flat \\
         --arm paper --arm clip:env.reward_params.only_positive_rewards=true \\
-        --arm tilt180:env.reset.max_tilt_deg=180 --out ab.json
+        --arm "tilt180:env.reset.max_tilt_deg=180;env.reward_params.upright_epsilon=0.3" --out ab.json
     python benchmarks/learning_ab.py --device cuda --num-envs 4096 --iterations 1000 --terrain all --arm paper
 
 Arms run one after another in this process; the JSON (rows of every iteration, the evaluation) is
@@ -35,7 +36,9 @@ from afr_newton.runner import OnPolicyRunner  # noqa: E402
 
 def parse_arm(text: str) -> tuple[str, list[str]]:
     name, _, sets = text.partition(":")
-    return name, [s for s in sets.split(",") if s.strip()]
+    if not name or "=" in name:
+        raise SystemExit(f"--arm {text!r}: write name or name:path=value;path=value")
+    return name, [s.strip() for s in sets.split(";") if s.strip()]
 
 
 def run_arm(args, name: str, sets: list[str]) -> dict:
@@ -57,7 +60,7 @@ def run_arm(args, name: str, sets: list[str]) -> dict:
     ended = [r for r in rows[len(rows) // 2:] if r["episodes"] > 0]
     n_ep = sum(r["episodes"] for r in ended)
     # Table III's condition, as `afr-newton evaluate`: nominal link masses, payload and gains randomized
-    eval_cfg = evaluation_env_cfg(cfg.env, terrains=tuple(args.terrain), episodes=args.eval_episodes,
+    eval_cfg = evaluation_env_cfg(cfg.env, terrains=cfg.env.terrain.types, episodes=args.eval_episodes,
                                   device=args.device, randomization="payload", num_levels=cfg.env.terrain.num_levels)
     ep = run_episodes(FallRecoveryEnv(eval_cfg), runner.ac.act_inference, torque_world=None)
     upright = ep.final_gravity_z <= eval_cfg.success.upright_gravity_z
@@ -75,7 +78,7 @@ def run_arm(args, name: str, sets: list[str]) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--arm", action="append", required=True, help="name or name:path=value,path=value")
+    p.add_argument("--arm", action="append", required=True, help="name or name:path=value;path=value")
     p.add_argument("--device", default="cuda" if wp.is_cuda_available() else "cpu")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--iterations", type=int, default=300)
@@ -86,9 +89,13 @@ def main() -> None:
     p.add_argument("--eval-episodes", type=int, default=64, help="evaluation episodes per terrain")
     p.add_argument("--out", default=None, help="JSON file for every arm's rows and evaluation")
     args = p.parse_args()
+    if args.device == "cuda":
+        args.device = "cuda:0"
+    if args.iterations < 1:
+        raise SystemExit("--iterations must be >= 1")
+    arms = [parse_arm(text) for text in args.arm]  # all checked before the first arm trains
     results = []
-    for text in args.arm:
-        name, sets = parse_arm(text)
+    for name, sets in arms:
         results.append(run_arm(args, name, sets))
         if args.out:
             with open(args.out, "w") as f:
@@ -99,7 +106,7 @@ def main() -> None:
           "from supine: success | ended upright |")
     print("|---|---|---|---|---|---|")
     for r in results:
-        print(f"| {r['arm']} | {', '.join(r['sets']) or '-'} | {r['train_upright_second_half']:.3f} "
+        print(f"| {r['arm']} | {'; '.join(r['sets']) or '-'} | {r['train_upright_second_half']:.3f} "
               f"(n={r['train_episodes_second_half']:.0f}) | {r['final_action_std']:.2f} | "
               f"{r['eval_success']:.3f} | {r['eval_upright']:.3f} (n={r['eval_episodes']}) |")
 

@@ -29,8 +29,10 @@ def test_a_standing_robot_succeeds_and_a_supine_one_does_not(stand_env):
 def test_evaluation_starts_supine_whatever_the_training_starts():
     train = TrainCfg().env
     train.reset = dataclasses.replace(train.reset, max_tilt_deg=180.0, joint_noise=0.5)
+    train.spawn_upright = True
     env_cfg = evaluation_env_cfg(train, terrains=("flat", "stairs"), episodes=3, seed=7)
-    assert env_cfg.reset == ResetCfg() and env_cfg.num_envs == 6 and env_cfg.seed == 7
+    assert env_cfg.reset == ResetCfg() and not env_cfg.spawn_upright
+    assert env_cfg.num_envs == 6 and env_cfg.seed == 7
     assert not env_cfg.terrain.curriculum and env_cfg.terrain.types == ("flat", "stairs")
     assert train.reset.max_tilt_deg == 180.0  # the training config is left alone
     with pytest.raises(ValueError, match="unknown terrain"):

@@ -177,7 +177,7 @@ def test_penalty_curriculum_scales_exactly_the_motor_and_smoothness_terms():
 
 def test_learning_raises_the_upright_fraction():
     """PPO on the CPU for 100 iterations (128 worlds, flat, random fallen orientations with tilt up to 180 deg
-    from supine, 48-step episodes) ends more episodes upright (|g_z + 1| < eps) over its last 60 iterations
+    from supine, 48-step episodes) ends more episodes upright (g_z <= SuccessCfg.upright_gravity_z) over its last 60 iterations
     than the same setup with learning rate 0 does over 40, by more than three standard errors of the two
     binomial estimates (about 3,800 and 2,600 episodes). Mean reward is not used: it also rises when the
     policy merely shrinks its exploration noise."""
