@@ -57,6 +57,9 @@ class RewardParams:
     # exp(-((h_target - h) / sigma)^2). sigma = 1 m is the paper's form exactly (it differs by ~5%
     # between lying and standing); 0.1 is a documented sharper option.
     target_height_sigma: float = 1.0
+    # exp(-||q - q_stand||^2 / sigma^2), sigma in rad. 1 is the paper's form exactly; it sums over 12
+    # joints, so from the folded q_init (5.3 rad^2 away for Go1) it pays 0.5 % of its weight.
+    target_posture_sigma: float = 1.0
     # Soft joint-velocity limit fraction of the Angular Velocity Limit term (the reading).
     joint_velocity_soft_fraction: float = 0.8
     # Per-joint clip of the Angular Velocity Limit term, rad/s (the reading).
@@ -341,8 +344,9 @@ class EnvCfg:
             raise ValueError("EnvCfg.history_length must be >= 1")
         if self.action_scale <= 0.0:
             raise ValueError("EnvCfg.action_scale must be > 0")
-        if self.reward_params.upright_epsilon <= 0.0 or self.reward_params.target_height_sigma <= 0.0:
-            raise ValueError("RewardParams.upright_epsilon and target_height_sigma must be > 0")
+        rp = self.reward_params
+        if rp.upright_epsilon <= 0.0 or rp.target_height_sigma <= 0.0 or rp.target_posture_sigma <= 0.0:
+            raise ValueError("RewardParams.upright_epsilon, target_height_sigma and target_posture_sigma must be > 0")
         if not (0.0 < self.reward_params.penalty_curriculum_start <= 1.0
                 and 0.0 < self.reward_params.penalty_curriculum_rate <= 1.0):
             raise ValueError("RewardParams.penalty_curriculum_start and penalty_curriculum_rate must be in (0, 1]")

@@ -495,7 +495,7 @@ class FallRecoveryEnv:
             self.gravity_b, self.base_height, self.foot_contact, self.trunk_contact, self.q, self.qd, self.qd_prev,
             self.torques, self.actions, self.actions_prev, self.actions_prev2, self.q_stand, self.soft_lower,
             self.soft_upper, self.qd_max, self.reward_weights, rp.upright_epsilon, self.spec.nominal_height,
-            rp.target_height_sigma, rp.joint_velocity_soft_fraction, rp.joint_velocity_excess_clip,
+            rp.target_height_sigma, rp.target_posture_sigma, rp.joint_velocity_soft_fraction, rp.joint_velocity_excess_clip,
             cfg.policy_dt, cfg.policy_dt if rp.scale_by_dt else 1.0, int(rp.only_positive_rewards), self.valid,
             self.terms, self.reward, self.episode_sums,
         ])

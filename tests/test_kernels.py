@@ -43,7 +43,7 @@ def reward_reference(d, weights, p):
             np.exp(-(gz1**2) / (2 * p["eps"] ** 2)),
             np.exp(-(((p["h_target"] - d["h"]) / p["sigma"]) ** 2)),
             d["feet"].sum(1),
-            np.where(np.abs(gz1) < p["eps"], np.exp(-((d["q"] - d["q_stand"]) ** 2).sum(1)), 0.0),
+            np.where(np.abs(gz1) < p["eps"], np.exp(-((d["q"] - d["q_stand"]) ** 2).sum(1) / p["psigma"] ** 2), 0.0),
             (d["a"] ** 2).sum(1),
             (d["tau"] ** 2).sum(1),
             (((d["qd"] - d["qd_prev"]) / p["dt"]) ** 2).sum(1),
@@ -58,8 +58,8 @@ def reward_reference(d, weights, p):
     return terms * weights[None, :] * p["scale"]
 
 
-@pytest.mark.parametrize("only_positive", [0, 1])
-def test_reward_terms_match_numpy(only_positive):
+@pytest.mark.parametrize(("only_positive", "posture_sigma"), [(0, 1.0), (1, 2.0)])
+def test_reward_terms_match_numpy(only_positive, posture_sigma):
     n = 257
     g = RNG.normal(size=(n, 3))
     g /= np.linalg.norm(g, axis=1, keepdims=True)
@@ -86,7 +86,7 @@ def test_reward_terms_match_numpy(only_positive):
     d["q"][calm] = d["q_stand"] + 0.05 * RNG.normal(size=(n // 6, 12))
     for k in ("qd", "qd_prev", "tau", "a", "a1", "a2"):
         d[k][calm] *= 0.01
-    p = dict(eps=0.1, h_target=0.32, sigma=1.0, frac=0.8, clip=1.0, dt=0.02, scale=0.02)
+    p = dict(eps=0.1, h_target=0.32, sigma=1.0, psigma=posture_sigma, frac=0.8, clip=1.0, dt=0.02, scale=0.02)
     weights = np.array([getattr(RewardWeights(), k) for k in REWARD_TERMS], dtype=np.float32)
     terms = wp.zeros((n, 13), dtype=float, device=DEV)
     reward = wp.zeros(n, dtype=float, device=DEV)
@@ -99,7 +99,7 @@ def test_reward_terms_match_numpy(only_positive):
         inputs=[
             wpa(d["g"], wp.vec3), wpa(d["h"]), wpa(d["feet"]), wpa(d["trunk"]), wpa(d["q"]), wpa(d["qd"]),
             wpa(d["qd_prev"]), wpa(d["tau"]), wpa(d["a"]), wpa(d["a1"]), wpa(d["a2"]), wpa(d["q_stand"]),
-            wpa(d["lo"]), wpa(d["hi"]), wpa(d["qd_max"]), wpa(weights), p["eps"], p["h_target"], p["sigma"],
+            wpa(d["lo"]), wpa(d["hi"]), wpa(d["qd_max"]), wpa(weights), p["eps"], p["h_target"], p["sigma"], p["psigma"],
             p["frac"], p["clip"], p["dt"], p["scale"], only_positive, wp.array(valid, dtype=int, device=DEV),
             terms, reward, sums,
         ],

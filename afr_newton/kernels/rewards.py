@@ -56,6 +56,7 @@ def reward_kernel(
     eps: float,
     h_target: float,
     height_sigma: float,
+    posture_sigma: float,
     vel_soft_fraction: float,
     vel_excess_clip: float,
     dt: float,
@@ -106,7 +107,7 @@ def reward_kernel(
         smooth += d1 * d1 + d2 * d2
     posture = float(0.0)
     if upright_gate(g, eps):
-        posture = wp.exp(-posture_sq)
+        posture = wp.exp(-posture_sq / (posture_sigma * posture_sigma))
 
     values = wp.vector(
         base_orientation(g),
