@@ -347,8 +347,7 @@ class EnvCfg:
         rp = self.reward_params
         if rp.upright_epsilon <= 0.0 or rp.target_height_sigma <= 0.0 or rp.target_posture_sigma <= 0.0:
             raise ValueError("RewardParams.upright_epsilon, target_height_sigma and target_posture_sigma must be > 0")
-        if not (0.0 < self.reward_params.penalty_curriculum_start <= 1.0
-                and 0.0 < self.reward_params.penalty_curriculum_rate <= 1.0):
+        if not (0.0 < rp.penalty_curriculum_start <= 1.0 and 0.0 < rp.penalty_curriculum_rate <= 1.0):
             raise ValueError("RewardParams.penalty_curriculum_start and penalty_curriculum_rate must be in (0, 1]")
         if not (0.0 < self.reward_params.soft_position_fraction <= 1.0):
             raise ValueError("RewardParams.soft_position_fraction must be in (0, 1]")

@@ -71,6 +71,7 @@ class Episodes:
     success: np.ndarray  # passed the stable-standing test
     recovery_time: np.ndarray  # s, NaN where no success
     final_gravity_z: np.ndarray  # g_z of the base at the episode's end (-1 = level, right side up)
+    upright: np.ndarray  # ended upright: final g_z <= SuccessCfg.upright_gravity_z (successes included)
     torques: np.ndarray  # (T, 12) applied torques of one world [N m]
 
 
@@ -99,8 +100,9 @@ def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int
             finished |= done
             if bool(finished.all()):
                 break
-    final_gz = torch.where(finished, final_gz, info["terminal_gravity"][:, 2])
-    return Episodes(success.cpu().numpy(), rtime.cpu().numpy(), final_gz.cpu().numpy(), np.asarray(torques))
+    final_gz = torch.where(finished, final_gz, info["terminal_gravity"][:, 2]).cpu().numpy()
+    return Episodes(success.cpu().numpy(), rtime.cpu().numpy(), final_gz,
+                    final_gz <= env.cfg.success.upright_gravity_z, np.asarray(torques))
 
 
 def evaluation_env_cfg(train_env: EnvCfg, *, terrains=("all",), episodes: int = 50, robot: str | None = None,
@@ -134,13 +136,12 @@ def evaluate_checkpoint(checkpoint, *, terrains=("all",), episodes: int = 50, ro
                                  seed=seed, randomization=randomization, num_levels=num_levels)
     env = FallRecoveryEnv(env_cfg)
     ep = run_episodes(env, ac.act_inference)
-    upright = ep.final_gravity_z <= env_cfg.success.upright_gravity_z
     type_of = env.info["terrain_types"].cpu().numpy()
     rows = []
     for k, name in enumerate(env.terrain.types):
         sel = type_of == k
         rows.append(TerrainResult(name, int(sel.sum()), int(ep.success[sel].sum()),
-                                  [float(t) for t in ep.recovery_time[sel & ep.success]], int(upright[sel].sum())))
+                                  [float(t) for t in ep.recovery_time[sel & ep.success]], int(ep.upright[sel].sum())))
     result = EvalResult(env_cfg.robot, cfg.network.variant, rows, ep.torques)
     if out_dir is not None:
         write_result(result, out_dir, dt=env.policy_dt)

@@ -63,14 +63,13 @@ def run_arm(args, name: str, sets: list[str]) -> dict:
     eval_cfg = evaluation_env_cfg(cfg.env, terrains=cfg.env.terrain.types, episodes=args.eval_episodes,
                                   device=args.device, randomization="payload", num_levels=cfg.env.terrain.num_levels)
     ep = run_episodes(FallRecoveryEnv(eval_cfg), runner.ac.act_inference, torque_world=None)
-    upright = ep.final_gravity_z <= eval_cfg.success.upright_gravity_z
     return {
         "arm": name, "sets": sets, "train_s": train_s,
         "train_upright_second_half": sum(r["upright_fraction"] * r["episodes"] for r in ended) / max(n_ep, 1),
         "train_episodes_second_half": n_ep,
         "final_action_std": rows[-1]["action_std"],
         "eval_episodes": int(len(ep.success)), "eval_success": float(ep.success.mean()),
-        "eval_upright": float(upright.mean()),
+        "eval_upright": float(ep.upright.mean()),
         "eval_recovery_time_s": float(np.nanmean(ep.recovery_time)) if ep.success.any() else float("nan"),
         "rows": rows,
     }

@@ -16,13 +16,14 @@ def test_a_standing_robot_succeeds_and_a_supine_one_does_not(stand_env):
     stand = env.actions_for_pose(env.spec.q_stand)
     ep = run_episodes(env, lambda hist: stand, max_steps=env.cfg.success.hold_steps + 60)
     assert ep.success.all() and np.isfinite(ep.recovery_time).all()
-    assert (ep.final_gravity_z < -0.99).all() and len(ep.torques) > env.cfg.success.hold_steps
+    assert (ep.final_gravity_z < -0.99).all() and ep.upright.all() and len(ep.torques) > env.cfg.success.hold_steps
 
     supine = FallRecoveryEnv(flat_cfg(4))
     fold = supine.actions_for_pose(supine.spec.q_init)
     ep = run_episodes(supine, lambda hist: fold, max_steps=10, torque_world=None)
     assert not ep.success.any() and np.isnan(ep.recovery_time).all()
     assert (ep.final_gravity_z > np.cos(np.radians(ResetCfg().max_tilt_deg)) - 0.1).all()  # still on its back
+    assert not ep.upright.any()
     assert len(ep.torques) == 0
 
 
