@@ -253,7 +253,12 @@ class SuccessCfg:
     """Stable standing (issue 2 reading of the paper's "stable standing posture")."""
 
     max_gravity_z: float = -0.95  # g_z <= -0.95: tilt under ~18 deg
-    min_height_fraction: float = 0.8  # base height above terrain >= 0.8 x nominal standing height
+    # Base height above the terrain >= this x the robot's nominal standing height. 0.5, not higher:
+    # Table II's link masses make a Go1 of up to ~50 kg, and held in q_stand by its own PD (Kp 30) such a
+    # robot stands at 0.51-0.91 x nominal (benchmarks/RESULTS.md); lying on its belly or folded it is
+    # under 0.35 x. The paper does not define "stable standing"; this is our reading.
+    min_height_fraction: float = 0.5
+    min_feet_in_contact: int = 4  # standing on its feet: all four in contact (RewardParams' force threshold)
     max_lin_speed: float = 0.3  # m/s
     max_ang_speed: float = 0.5  # rad/s
     hold_steps: int = 100  # Implementation Details: 100 consecutive steps of stable standing
@@ -337,6 +342,9 @@ class EnvCfg:
             raise ValueError("EnvCfg.sim_dt must be > 0 and EnvCfg.decimation >= 1")
         if self.episode_length < 1 or self.success.hold_steps < 1:
             raise ValueError("EnvCfg.episode_length and SuccessCfg.hold_steps must be >= 1")
+        if not 0 <= self.success.min_feet_in_contact <= 4 or not 0.0 <= self.success.min_height_fraction < 2.0:
+            raise ValueError("EnvCfg.success: min_feet_in_contact must be in 0..4 and min_height_fraction in [0, 2), "
+                             f"got {self.success.min_feet_in_contact} and {self.success.min_height_fraction}")
         if not -1.0 <= self.success.upright_gravity_z < 0.0:
             raise ValueError(f"SuccessCfg.upright_gravity_z must be in [-1, 0) (g_z of an upright base is -1), "
                              f"got {self.success.upright_gravity_z}")

@@ -484,9 +484,9 @@ class FallRecoveryEnv:
         self._gather()
         self._observe(self.all_mask, 0)
         self._launch(terminations.termination_kernel, n, [
-            self.gravity_b, self.base_height, self.trunk_contact, self.base_lin_vel, self.base_ang_vel,
-            self.nonfinite, sc.max_gravity_z, sc.min_height_fraction * self.spec.nominal_height,
-            sc.max_lin_speed, sc.max_ang_speed, sc.hold_steps, cfg.episode_length, cfg.policy_dt, self.episode_start,
+            self.gravity_b, self.base_height, self.trunk_contact, self.foot_contact, self.base_lin_vel,
+            self.base_ang_vel, self.nonfinite, sc.max_gravity_z, sc.min_height_fraction * self.spec.nominal_height,
+            sc.min_feet_in_contact, sc.max_lin_speed, sc.max_ang_speed, sc.hold_steps, cfg.episode_length, cfg.policy_dt, self.episode_start,
             self.episode_step, self.stand_count, self.stand_start, self.success, self.time_out, self.done,
             self.recovery_time,
         ])

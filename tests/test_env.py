@@ -235,6 +235,10 @@ def test_bad_input_raises(dr_env):
         cfg = flat_cfg(2)
         cfg.contacts.collision_interval = 0
         FallRecoveryEnv(cfg)
+    with pytest.raises(ValueError, match="min_feet_in_contact"):
+        cfg = flat_cfg(2)
+        cfg.success.min_feet_in_contact = 5
+        FallRecoveryEnv(cfg)
     with pytest.raises(ValueError, match="shape"):
         dr_env.step(torch.zeros(3, 12))
     with pytest.raises(TypeError, match="float32"):

@@ -238,12 +238,14 @@ def run_termination(stable_seq, hold=5, length=20, start=0):
     first = wp.array([start], dtype=int, device=DEV)
     rt = wp.zeros(1, dtype=float, device=DEV)
     for s in stable_seq:
+        # 1: stable; 0: supine; 2: level, tall and still but one foot off the ground
         g = [0.0, 0.0, -1.0] if s else [0.0, 0.0, 1.0]
+        feet = [[1.0, 1.0, 0.0, 1.0]] if s == 2 else [[1.0, 1.0, 1.0, 1.0]]
         wp.launch(
             terminations.termination_kernel,
             dim=1,
-            inputs=[wpa([g], wp.vec3), wpa([0.33]), wpa([0.0]), wpa([[0.0, 0.0, 0.0]], wp.vec3),
-                    wpa([[0.0, 0.0, 0.0]], wp.vec3), wp.zeros(1, dtype=int, device=DEV), -0.95, 0.26, 0.3, 0.5,
+            inputs=[wpa([g], wp.vec3), wpa([0.33]), wpa([0.0]), wpa(feet), wpa([[0.0, 0.0, 0.0]], wp.vec3),
+                    wpa([[0.0, 0.0, 0.0]], wp.vec3), wp.zeros(1, dtype=int, device=DEV), -0.95, 0.26, 4, 0.3, 0.5,
                     hold, length, 0.02, first, *bufs, rt],
             device=DEV,
         )
@@ -259,6 +261,10 @@ def test_termination_success_after_hold_and_recovery_time():
     out = run_termination([1, 1, 1, 0, 1, 1, 1, 1, 1])
     assert [o[0] for o in out].index(1) == 8
     assert math.isclose(out[8][2], 4 * 0.02, rel_tol=1e-6)
+    # a foot off the ground breaks the stretch as a tilt does
+    out = run_termination([1, 1, 2, 1, 1, 1, 1, 1])
+    assert [o[0] for o in out].index(1) == 7
+    assert math.isclose(out[7][2], 3 * 0.02, rel_tol=1e-6)
     # a first episode that started part-way at step 12: stable from its first step -> recovery time 0,
     # and it times out at the same episode length as every other
     out = run_termination([1] * 5, start=12)

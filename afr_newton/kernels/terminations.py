@@ -8,18 +8,22 @@ def is_stable_standing(
     g: wp.vec3,
     height: float,
     trunk_contact: float,
+    feet_in_contact: int,
     lin_vel: wp.vec3,
     ang_vel: wp.vec3,
     max_gravity_z: float,
     min_height: float,
+    min_feet: int,
     max_lin_speed: float,
     max_ang_speed: float,
 ) -> bool:
-    """Level (g_z <= max_gravity_z), tall enough above the terrain, trunk free, and nearly still."""
+    """Level (g_z <= max_gravity_z), on its feet (at least ``min_feet`` in contact, trunk free), tall
+    enough above the terrain, and nearly still."""
     return (
         g[2] <= max_gravity_z
         and height >= min_height
         and trunk_contact < 0.5
+        and feet_in_contact >= min_feet
         and wp.length(lin_vel) < max_lin_speed
         and wp.length(ang_vel) < max_ang_speed
     )
@@ -30,11 +34,13 @@ def termination_kernel(
     gravity_b: wp.array[wp.vec3],
     base_height: wp.array[float],
     trunk_contact: wp.array[float],
+    foot_contact: wp.array2d[float],
     base_lin_vel: wp.array[wp.vec3],
     base_ang_vel: wp.array[wp.vec3],
     nonfinite: wp.array[int],
     max_gravity_z: float,
     min_height: float,
+    min_feet: int,
     max_lin_speed: float,
     max_ang_speed: float,
     hold_steps: int,
@@ -59,9 +65,13 @@ def termination_kernel(
     w = wp.tid()
     t = episode_step[w] + 1
     episode_step[w] = t
+    feet = int(0)
+    for f in range(foot_contact.shape[1]):
+        if foot_contact[w, f] > 0.5:
+            feet += 1
     stable = is_stable_standing(
-        gravity_b[w], base_height[w], trunk_contact[w], base_lin_vel[w], base_ang_vel[w],
-        max_gravity_z, min_height, max_lin_speed, max_ang_speed,
+        gravity_b[w], base_height[w], trunk_contact[w], feet, base_lin_vel[w], base_ang_vel[w],
+        max_gravity_z, min_height, min_feet, max_lin_speed, max_ang_speed,
     )
     if nonfinite[w] != 0:
         stable = False

@@ -1,0 +1,84 @@
+"""Stand-pose hold: can a randomized robot pass the stable-standing test at all?
+
+Every world starts level in the stand pose (``spawn_upright``) on flat ground and holds q_stand with its
+own PD controller (``actions_for_pose``: a constant action, no policy). Prints, per world sorted by total
+mass, the mean base height from step steps/4 until the episode ends (and as a fraction of the nominal standing
+height), g_z, feet in contact, trunk contact, speeds, the longest stable stretch, and whether the success termination fired. This is the
+check behind ``SuccessCfg.min_height_fraction``: a test that a held stand pose cannot pass is one that
+no policy can be trained towards.
+
+    python benchmarks/stand_hold.py --randomization table2 --num-envs 24
+    python benchmarks/stand_hold.py --randomization payload --num-envs 8 --set env.success.min_height_fraction=0.8
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+import warp as wp
+
+wp.config.quiet = True
+
+from afr_newton.config import TerrainCfg, TrainCfg, apply_override, randomization_preset  # noqa: E402
+from afr_newton.env import FallRecoveryEnv  # noqa: E402
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--robot", default="go1")
+    p.add_argument("--randomization", default="table2", choices=["table2", "payload", "none"])
+    p.add_argument("--num-envs", type=int, default=24)
+    p.add_argument("--steps", type=int, default=250, help="policy steps (the test needs hold_steps = 100 of them)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
+    args = p.parse_args()
+    cfg = TrainCfg()
+    cfg.env.robot, cfg.env.num_envs, cfg.env.device, cfg.env.seed = args.robot, args.num_envs, args.device, args.seed
+    cfg.env.terrain = TerrainCfg(types=("flat",))
+    cfg.env.randomization = randomization_preset(args.randomization)
+    cfg.env.spawn_upright = True
+    for s in args.overrides:
+        apply_override(cfg, s)
+    env = FallRecoveryEnv(cfg.env)
+    env.reset()
+    hold = env.actions_for_pose(env.spec.q_stand)
+    m = env.info["masses"].cpu().numpy().copy()  # this episode's trunk (with payload), hip, thigh, calf [kg]
+    n, settle = env.num_envs, args.steps // 4
+    sums, count = np.zeros((6, n)), np.zeros(n)
+    longest = np.zeros(n, dtype=int)
+    running = np.ones(n, dtype=bool)  # statistics of the first episode only (a success resets the world)
+    succeeded = np.zeros(n, dtype=bool)
+    for t in range(args.steps):
+        _, _, _, done, info = env.step(hold)
+        done, success = done.cpu().numpy(), info["successes"].cpu().numpy()
+        take = running & ~done & (t >= settle)
+        rows = (info["base_height"].cpu().numpy(), info["gravity"][:, 2].cpu().numpy(),
+                env.foot_contact.numpy().sum(axis=1), env.trunk_contact.numpy(),
+                np.linalg.norm(env.base_lin_vel.numpy(), axis=1), np.linalg.norm(env.base_ang_vel.numpy(), axis=1))
+        for k, x in enumerate(rows):
+            sums[k] += np.where(take, x, 0.0)
+        count += take
+        longest = np.where(running, np.maximum(longest, info["stand_count"].cpu().numpy()), longest)
+        succeeded |= running & success
+        running &= ~done
+    longest = np.where(succeeded, env.cfg.success.hold_steps, longest)  # the success step resets the count
+    h, g, f, tc, v, w_ = sums / np.maximum(count, 1)
+    total = m[:, 0] + 4.0 * m[:, 1:].sum(axis=1)
+    sc, nominal = env.cfg.success, env.spec.nominal_height
+    print(f"{args.robot}, {args.randomization} randomization, {env.num_envs} worlds, {args.steps} steps holding q_stand; "
+          f"test: g_z <= {sc.max_gravity_z}, height >= {sc.min_height_fraction} x {nominal:.3f} m, "
+          f">= {sc.min_feet_in_contact} feet, trunk free, still, {sc.hold_steps} steps")
+    print("| total mass [kg] | trunk [kg] | thigh [kg] | base height [m] | x nominal | g_z | feet in contact | trunk contact | speed [m/s] | angular speed [rad/s] | longest stable stretch [steps] | success |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for w in np.argsort(total):
+        print(f"| {total[w]:.1f} | {m[w, 0]:.1f} | {m[w, 2]:.2f} | {h[w]:.3f} | {h[w] / nominal:.2f} | {g[w]:.3f} | "
+              f"{f[w]:.1f} | {tc[w]:.1f} | {v[w]:.3f} | {w_[w]:.3f} | {longest[w]} | {'yes' if succeeded[w] else 'no'} |")
+    # the first episode's statistics; a world that succeeded within steps/4 has none (count 0)
+    print(f"success: {int(succeeded.sum())} of {n} worlds")
+
+
+if __name__ == "__main__":
+    main()
