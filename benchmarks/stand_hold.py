@@ -2,8 +2,9 @@
 
 Every world starts level in the stand pose (``spawn_upright``) on flat ground and holds q_stand with its
 own PD controller (``actions_for_pose``: a constant action, no policy). Prints, per world sorted by total
-mass, the mean base height from step steps/4 until the episode ends (and as a fraction of the nominal standing
-height), g_z, feet in contact, trunk contact, speeds, the longest stable stretch, and whether the success termination fired. This is the
+mass, from step steps/4 until the first episode ends: the mean base height (also as a fraction of the
+nominal standing height), g_z, feet in contact, trunk contact and speeds; then the longest stable stretch
+and whether the success termination fired. This is the
 check behind ``SuccessCfg.min_height_fraction``: a test that a held stand pose cannot pass is one that
 no policy can be trained towards.
 
