@@ -254,9 +254,10 @@ class SuccessCfg:
 
     max_gravity_z: float = -0.95  # g_z <= -0.95: tilt under ~18 deg
     # Base height above the terrain >= this x the robot's nominal standing height. 0.5, not higher:
-    # Table II's link masses make a Go1 of up to ~50 kg, and held in q_stand by its own PD (Kp 30) such a
-    # robot stands at 0.51-0.91 x nominal (benchmarks/RESULTS.md); lying on its belly or folded it is
-    # under 0.35 x. The paper does not define "stable standing"; this is our reading.
+    # Table II's link masses make Go1s of up to 52.5 kg, and held in q_stand by their own PD (Kp 30), 24
+    # of them (14-38 kg) stood at 0.48-0.90 x nominal (benchmarks/stand_hold.py, RESULTS.md); folded
+    # onto its belly a Go1 sits at 0.25-0.31 x. The paper does not define "stable standing"; this is
+    # our reading.
     min_height_fraction: float = 0.5
     min_feet_in_contact: int = 4  # standing on its feet: all four in contact (RewardParams' force threshold)
     max_lin_speed: float = 0.3  # m/s

@@ -66,7 +66,7 @@ def main() -> None:
         succeeded |= running & success
         running &= ~done
     longest = np.where(succeeded, env.cfg.success.hold_steps, longest)  # the success step resets the count
-    h, g, f, tc, v, w_ = sums / np.maximum(count, 1)
+    h, g, f, tc, v, w_ = sums / np.maximum(count, 1)  # a world that succeeded within steps/4 has none (0)
     total = m[:, 0] + 4.0 * m[:, 1:].sum(axis=1)
     sc, nominal = env.cfg.success, env.spec.nominal_height
     print(f"{args.robot}, {args.randomization} randomization, {env.num_envs} worlds, {args.steps} steps holding q_stand; "
@@ -77,7 +77,6 @@ def main() -> None:
     for w in np.argsort(total):
         print(f"| {total[w]:.1f} | {m[w, 0]:.1f} | {m[w, 2]:.2f} | {h[w]:.3f} | {h[w] / nominal:.2f} | {g[w]:.3f} | "
               f"{f[w]:.1f} | {tc[w]:.1f} | {v[w]:.3f} | {w_[w]:.3f} | {longest[w]} | {'yes' if succeeded[w] else 'no'} |")
-    # the first episode's statistics; a world that succeeded within steps/4 has none (count 0)
     print(f"success: {int(succeeded.sum())} of {n} worlds")
 
 

@@ -74,6 +74,15 @@ def contact_states_kernel(
     trunk_contact[w] = wp.where(trunk_force[w] > threshold, 1.0, 0.0)
 
 
+@wp.func
+def feet_in_contact(foot_contact: wp.array2d[float], w: int) -> float:
+    """How many of world ``w``'s feet are in contact (the sum of its 0/1 flags)."""
+    feet = float(0.0)
+    for f in range(foot_contact.shape[1]):
+        feet += foot_contact[w, f]
+    return feet
+
+
 # Bits of SolverMuJoCo's per-world overflow mask that mean lost data: MuJoCo Warp's NEFC, NJMAX_NNZ,
 # BROADPHASE and NARROWPHASE buffers and Newton's CONTACT_PIPELINE / SOLVER_NCONMAX. The iteration
 # limits (ITERATIONS, LS_ITERATIONS) are expected with the few iterations RL uses and counted apart.

@@ -7,6 +7,8 @@ of each term into ``terms[w, k]`` in the order of ``config.REWARD_TERMS`` and th
 
 import warp as wp
 
+from .contacts import feet_in_contact
+
 NUM_TERMS = 13
 
 
@@ -79,9 +81,7 @@ def reward_kernel(
         return
     g = gravity_b[w]
     n = q.shape[1]
-    feet = float(0.0)
-    for f in range(4):
-        feet += foot_contact[w, f]
+    feet = feet_in_contact(foot_contact, w)
     posture_sq = float(0.0)
     act_sq = float(0.0)
     tau_sq = float(0.0)

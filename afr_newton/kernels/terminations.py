@@ -2,13 +2,15 @@
 
 import warp as wp
 
+from .contacts import feet_in_contact
+
 
 @wp.func
 def is_stable_standing(
     g: wp.vec3,
     height: float,
     trunk_contact: float,
-    feet_in_contact: int,
+    feet: float,
     lin_vel: wp.vec3,
     ang_vel: wp.vec3,
     max_gravity_z: float,
@@ -23,7 +25,7 @@ def is_stable_standing(
         g[2] <= max_gravity_z
         and height >= min_height
         and trunk_contact < 0.5
-        and feet_in_contact >= min_feet
+        and feet >= float(min_feet)
         and wp.length(lin_vel) < max_lin_speed
         and wp.length(ang_vel) < max_ang_speed
     )
@@ -65,12 +67,8 @@ def termination_kernel(
     w = wp.tid()
     t = episode_step[w] + 1
     episode_step[w] = t
-    feet = int(0)
-    for f in range(foot_contact.shape[1]):
-        if foot_contact[w, f] > 0.5:
-            feet += 1
     stable = is_stable_standing(
-        gravity_b[w], base_height[w], trunk_contact[w], feet, base_lin_vel[w], base_ang_vel[w],
+        gravity_b[w], base_height[w], trunk_contact[w], feet_in_contact(foot_contact, w), base_lin_vel[w], base_ang_vel[w],
         max_gravity_z, min_height, min_feet, max_lin_speed, max_ang_speed,
     )
     if nonfinite[w] != 0:
