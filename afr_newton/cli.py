@@ -13,8 +13,40 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import signal
 import sys
 from pathlib import Path
+
+
+class StopRequest:
+    """Ctrl-C (SIGINT) or SIGTERM during training: the first one lets the current iteration finish, then
+    training saves a checkpoint of it and ends (``OnPolicyRunner.learn(stop=...)``); a second one aborts
+    at once. Call it to ask whether a stop was requested."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.requested = False
+        self._previous = {}
+
+    def __call__(self) -> bool:
+        return self.requested
+
+    def __enter__(self):
+        self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc):
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+        return False
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print(f"\nafr-newton: {signal.Signals(signum).name}: saving a checkpoint after this iteration "
+              "(send it again to abort without saving)", file=sys.stderr, flush=True)
 
 
 def _device_default() -> str:
@@ -90,10 +122,13 @@ def cmd_train(args) -> int:
     remaining = max(cfg.iterations - runner.iteration, 0)
     logger = TrainLogger(run_dir, total=cfg.iterations, start=runner.iteration, progress=not args.no_progress) if lead else None
     try:
-        runner.learn(remaining, logger=logger)
+        with StopRequest() as stop:
+            runner.learn(remaining, logger=logger, stop=stop)
     finally:
         if logger is not None:
             logger.close()
+    if stop.requested and lead:
+        print(f"stopped at iteration {runner.iteration}; continue with: afr-newton train --resume {run_dir}")
     if remaining == 0 and runner.iteration == 0:
         runner.save(run_dir / "model_0.pt")
     if lead:

@@ -154,8 +154,13 @@ class OnPolicyRunner:
             self.alg.compute_returns(st, critic)
 
     def learn(self, iterations: int, *, logger=None, checkpoint_every: int | None = None,
-              on_iteration=None) -> list[dict]:
-        """Run ``iterations`` more iterations. Returns the per-iteration log rows."""
+              on_iteration=None, stop=None) -> list[dict]:
+        """Run ``iterations`` more iterations. Returns the per-iteration log rows.
+
+        ``stop`` (a callable returning bool, e.g. set by a SIGINT/SIGTERM handler) is asked after every
+        iteration; when it says so on any rank, every rank saves a checkpoint of that iteration and the
+        loop ends, so an interrupted run resumes from where it stopped rather than from the last
+        ``save_interval``."""
         every = checkpoint_every or self.cfg.save_interval
         end = self.iteration + iterations
         rp = self.cfg.env.reward_params
@@ -185,9 +190,20 @@ class OnPolicyRunner:
                 logger.log(self.iteration, row)
             if on_iteration is not None:
                 on_iteration(self.iteration, row)
-            if self.log_dir is not None and (self.iteration % every == 0 or self.iteration == end):
+            stopping = self._agreed_stop(stop)
+            if self.log_dir is not None and (self.iteration % every == 0 or self.iteration == end or stopping):
                 self.save(self.log_dir / f"model_{self.iteration}.pt")  # collective; rank 0 writes
+            if stopping:
+                break
         return self.history_log
+
+    def _agreed_stop(self, stop) -> bool:
+        """True when ``stop()`` is true on any rank (one scalar all-reduce per iteration with several
+        ranks, so that all of them save and leave at the same iteration)."""
+        flag = bool(stop()) if stop is not None else False
+        if self.reduce_sum is None:
+            return flag
+        return bool(self.reduce_sum(torch.tensor([float(flag)], device=self.device)).item() > 0)
 
     def _summarize(self, losses, health, steps, t0, t1) -> dict[str, float]:
         nt = len(self.env.terrain.types)

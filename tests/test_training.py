@@ -76,6 +76,31 @@ def test_checkpoint_errors(tmp_path, small_env):
         load_checkpoint(tmp_path / "future.pt")
 
 
+def test_a_stop_request_saves_the_iteration_it_ends_on(tmp_path, small_env):
+    """Ctrl-C / SIGTERM during `afr-newton train`: the first signal only sets the flag (the iteration
+    finishes), learn() then writes model_<it>.pt off the save interval and returns; a second signal aborts."""
+    import os
+    import signal
+
+    from afr_newton.cli import StopRequest
+
+    cfg = small_train_cfg()
+    cfg.save_interval = 100
+    runner = OnPolicyRunner(small_env, cfg, log_dir=tmp_path)
+    with StopRequest() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop()  # handled, no KeyboardInterrupt
+        rows = runner.learn(5, stop=stop)
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGTERM)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored on exit
+    assert len(rows) == 1 and runner.iteration == 1
+    assert [p.name for p in tmp_path.glob("model_*.pt")] == ["model_1.pt"]
+    assert load_checkpoint(tmp_path / "model_1.pt")["iteration"] == 1
+    rows = runner.learn(2, stop=lambda: False)  # no request: the full count, saved only at the end
+    assert len(rows) == 3 and sorted(p.name for p in tmp_path.glob("model_*.pt")) == ["model_1.pt", "model_3.pt"]
+
+
 @pytest.mark.parametrize("variant", ["afr", "afr_raw", "ppo"])
 def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
     ort = pytest.importorskip("onnxruntime")
