@@ -79,10 +79,11 @@ class RewardParams:
     # Penalty curriculum (not in the paper; the curriculum factor k_c of Hwangbo et al. 2019 and of Lee et
     # al. 2019, a quadruped recovery controller): in training iteration j the PENALTY_CURRICULUM_TERMS
     # weights are multiplied by k_c = start ** (rate ** j), which rises from ``start`` towards 1
-    # (k_{j+1} = k_j ** rate). start = 1 (the default) keeps Table I's weights throughout. A lever for
-    # the open learning problem (benchmarks/RESULTS.md), not yet measured.
-    penalty_curriculum_start: float = 1.0
-    penalty_curriculum_rate: float = 0.997
+    # (k_{j+1} = k_j ** rate): 0.1 -> 0.43 at iteration 200, 0.83 at 500, 0.985 at 1000, so a 1500-iteration
+    # run ends on Table I's weights. start = 1 keeps Table I's weights throughout; with it, no CPU A/B
+    # learned to roll over from supine (benchmarks/RESULTS.md, "Rolling over from supine").
+    penalty_curriculum_start: float = 0.1
+    penalty_curriculum_rate: float = 0.995
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -317,7 +318,10 @@ class EnvCfg:
     sim_dt: float = 0.005  # s; decimation 4 -> 50 Hz policy (legged_gym convention)
     decimation: int = 4
     episode_length: int = 350  # Implementation Details: 350 timesteps (7 s at 50 Hz)
-    action_scale: float = 0.5  # q* = q_init + s a; the paper writes s = 1, we default to 0.5 (issue 2)
+    # q* = q_init + s a; s = 1 as the paper writes it. (Issue 2 chose 0.5 "unless you measure better": at
+    # 0.5 no CPU A/B learned to roll over from supine, at 1 with correlated noise and the penalty
+    # curriculum it did; benchmarks/RESULTS.md, "Rolling over from supine".)
+    action_scale: float = 1.0
     history_length: int = 5  # H = 5 (Estimator Encoder section)
     rewards: RewardWeights = field(default_factory=RewardWeights)
     reward_params: RewardParams = field(default_factory=RewardParams)
@@ -434,8 +438,17 @@ class PPOCfg:
     # checked on the CPU, the recording itself only by tests/test_learner.py on a CUDA machine (and
     # benchmarks/ppo_update.py), which no session has run yet.
     cuda_graph: bool = False
+    # Exploration noise of the rollout (afr_newton/exploration.py): 0 draws every step's Gaussian noise
+    # afresh (rsl_rl's white noise); beta in (0, 1) correlates consecutive draws of a world,
+    # eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t, marginally still N(0, 1) (0.8: a correlation time
+    # of ~4.5 policy steps). Not in the paper. White noise jitters the legs around the folded pose and
+    # does not tip a supine robot over; with 0.8 the CPU A/B learned to roll over (benchmarks/RESULTS.md,
+    # "Rolling over from supine").
+    noise_correlation: float = 0.8
 
     def validate(self) -> None:
+        if not 0.0 <= self.noise_correlation < 1.0:
+            raise ValueError(f"PPOCfg.noise_correlation must be in [0, 1) (0: white noise), got {self.noise_correlation}")
         if self.num_steps_per_env < 1 or self.num_mini_batches < 1 or self.num_learning_epochs < 1:
             raise ValueError("PPOCfg: num_steps_per_env, num_mini_batches, num_learning_epochs must be >= 1")
         if self.schedule not in ("adaptive", "fixed"):
@@ -509,6 +522,15 @@ def to_dict(cfg) -> dict:
     return dataclasses.asdict(cfg)
 
 
+#: Fields added after checkpoints were first written, with the value that keeps such a checkpoint's run
+#: behaving as it did (its saved config has no entry for them): new rigid-body draws at every reset, and
+#: white exploration noise.
+ADDED_LATER: dict[tuple[type, str], object] = {
+    (DomainRandomization, "rigid_body_interval"): 1,
+    (PPOCfg, "noise_correlation"): 0.0,
+}
+
+
 def _from_dict(cls, data):
     if data is None:
         return None
@@ -526,8 +548,9 @@ def _from_dict(cls, data):
         elif isinstance(value, list):
             value = tuple(value)
         kwargs[key] = value
-    if cls is DomainRandomization and "rigid_body_interval" not in data:
-        kwargs["rigid_body_interval"] = 1  # saved before the option existed: new draws at every reset, as then
+    for (owner, key), value in ADDED_LATER.items():
+        if cls is owner and key not in data:
+            kwargs[key] = value
     return cls(**kwargs)
 
 

@@ -371,12 +371,19 @@ class ActorCritic(nn.Module):
         """pi(. | o^a_t), a Normal with batch shape (N, A)."""
         return self.policy_and_estimate(obs_history)[0]
 
-    def sample(self, obs_history: torch.Tensor) -> PolicySample:
-        """Draw actions, with their log-probability (summed over action dims), mean and std."""
+    def sample(self, obs_history: torch.Tensor, noise: torch.Tensor | None = None) -> PolicySample:
+        """Draw actions, with their log-probability (summed over action dims), mean and std. ``noise``
+        (N, A) standard-normal draws (e.g. ``exploration.CorrelatedNoise``) give a = mean + std * noise;
+        None draws white noise. The log-probability is the per-step Gaussian's either way."""
         dist = self.distribution(obs_history)
         with torch.no_grad():
-            # rsample (loc + scale * eps): Normal.sample's torch.normal checks std >= 0 on the host.
-            actions = dist.rsample()
+            if noise is None:
+                # rsample (loc + scale * eps): Normal.sample's torch.normal checks std >= 0 on the host.
+                actions = dist.rsample()
+            else:
+                if noise.shape != dist.mean.shape:
+                    raise ValueError(f"noise has shape {tuple(noise.shape)}, the actions {tuple(dist.mean.shape)}")
+                actions = dist.mean + dist.stddev * noise
         return PolicySample(actions, dist.log_prob(actions).sum(-1), dist.mean, dist.stddev)
 
     def act(self, obs_history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

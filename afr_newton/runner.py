@@ -3,8 +3,8 @@
 The rollout loop has no host copies: episode statistics accumulate in device tensors and are read once
 per iteration for the log. A checkpoint holds the networks (with their normalisers), the optimizer and
 learning rate, the env's full state (physics, curriculum, randomization, episode counters), the
-runner's statistics and every RNG state, so ``--resume`` continues where training stopped (bit for
-bit on the CPU).
+runner's statistics, the exploration noise's state and every RNG state, so ``--resume`` continues where
+training stopped (bit for bit on the CPU).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import torch
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import REWARD_TERMS, TrainCfg, to_dict, train_cfg_from_dict
+from .exploration import CorrelatedNoise
 from .networks import ActorCritic
 from .ppo import PPO
 from .storage import RolloutStorage
@@ -121,6 +122,8 @@ class OnPolicyRunner:
         self.storage = RolloutStorage(env.num_envs, cfg.ppo.num_steps_per_env, env.num_obs * env.history_length,
                                       env.num_critic_obs, env.num_actions, self.device)
         self.stats = EpisodeStats(len(env.terrain.types), self.device)
+        beta = cfg.ppo.noise_correlation
+        self.noise = CorrelatedNoise(env.num_envs, env.num_actions, beta, self.device) if beta > 0.0 else None
         if world_size > 1:
             from .distributed import broadcast_module
 
@@ -137,7 +140,7 @@ class OnPolicyRunner:
         _, hist, critic = env.get_observations()
         with torch.no_grad():
             for _ in range(self.cfg.ppo.num_steps_per_env):
-                sample = ac.sample(hist)
+                sample = ac.sample(hist, None if self.noise is None else self.noise.step())
                 values = ac.evaluate(critic)
                 obs_hist_in, critic_in = hist.clone(), critic.clone()
                 _, critic_next, rewards, dones, info = env.step(sample.actions)
@@ -150,6 +153,8 @@ class OnPolicyRunner:
                        values=values, log_probs=sample.log_prob, mu=sample.mean, sigma=sample.std,
                        bootstrap=bootstrap, bootstrap_values=bootstrap_values)
                 self.stats.add_step(rewards, dones, info, upright_gz)
+                if self.noise is not None:
+                    self.noise.restart(dones)
                 critic = critic_next
             self.alg.compute_returns(st, critic)
 
@@ -247,6 +252,7 @@ class OnPolicyRunner:
             "ppo": self.alg.state_dict(),
             "env": self.env.state_dict(),
             "rng": rng,
+            **({"exploration_noise": self.noise.state_dict()} if self.noise is not None else {}),
         }
 
     def save(self, path: str | Path) -> Path | None:
@@ -282,6 +288,9 @@ class OnPolicyRunner:
                 self.env.load_state_dict(shards[self.rank])
             else:
                 self.env.load_state_dict(data["env"])
+        if self.noise is not None and load_env and self.world_size == 1 and "exploration_noise" in data:
+            # (several ranks: rank 0's noise is the one saved, so every rank starts afresh, stationary)
+            self.noise.load_state_dict(data["exploration_noise"])
         rng = data["rng"]
         torch.set_rng_state(rng["torch"].cpu())
         self.generator.set_state(rng["generator"].cpu())  # torch wants RNG states as CPU byte tensors

@@ -519,13 +519,17 @@ def test_mini_batches_cover_every_sample_once_per_epoch():
     assert orders[0] != orders[1] or orders[1] != orders[2]  # reshuffled each epoch
 
 
-def test_a_config_saved_before_rigid_body_interval_loads_with_draws_at_every_reset():
+def test_a_config_saved_before_later_fields_existed_loads_with_their_old_behaviour():
+    """rigid_body_interval (then: draws at every reset) and noise_correlation (then: white noise)."""
     from afr_newton.config import TrainCfg, to_dict, train_cfg_from_dict
 
     data = to_dict(TrainCfg())
-    assert train_cfg_from_dict(data).env.randomization.rigid_body_interval == 24
+    loaded = train_cfg_from_dict(data)
+    assert loaded.env.randomization.rigid_body_interval == 24 and loaded.ppo.noise_correlation == 0.8
     del data["env"]["randomization"]["rigid_body_interval"]
-    assert train_cfg_from_dict(data).env.randomization.rigid_body_interval == 1
+    del data["ppo"]["noise_correlation"]
+    loaded = train_cfg_from_dict(data)
+    assert loaded.env.randomization.rigid_body_interval == 1 and loaded.ppo.noise_correlation == 0.0
 
 
 def test_set_overrides_parse_each_field_type_and_name_what_exists():
@@ -550,3 +554,59 @@ def test_set_overrides_parse_each_field_type_and_name_what_exists():
         apply_override(cfg, "env.num_envs=many")
     with pytest.raises(ValueError, match="names a section"):
         apply_override(cfg, "env.terrain=all")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Exploration noise
+# ---------------------------------------------------------------------------------------------------
+
+
+def test_correlated_noise_matches_the_ar1_recursion_and_its_statistics():
+    from afr_newton.exploration import CorrelatedNoise
+
+    beta, n, a, steps = 0.8, 4000, 3, 60
+    torch.manual_seed(3)
+    noise = CorrelatedNoise(n, a, beta, "cpu")
+    eps0 = noise.eps.clone()
+    # the recursion, against NumPy with the same innovations (the same seed gives the same randn stream)
+    torch.manual_seed(4)
+    xi = [torch.randn(n, a).numpy() for _ in range(2)]
+    torch.manual_seed(4)
+    ref = eps0.numpy().copy()
+    for k in range(2):
+        ref = beta * ref + math.sqrt(1 - beta ** 2) * xi[k]
+        got = noise.step().numpy()
+        np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-6)
+    # marginally N(0, 1) at every step, lag-1 correlation beta, lag-5 beta^5
+    draws = np.stack([noise.step().clone().numpy() for _ in range(steps)])
+    assert abs(draws.std() - 1.0) < 0.02 and abs(draws.mean()) < 0.02
+    lag = lambda k: np.mean(draws[k:] * draws[:-k])  # noqa: E731
+    assert abs(lag(1) - beta) < 0.02 and abs(lag(5) - beta ** 5) < 0.02
+    # a finished episode starts independently, the others keep their state
+    before = noise.eps.clone()
+    dones = torch.zeros(n, dtype=torch.bool)
+    dones[: n // 2] = True
+    noise.restart(dones)
+    torch.testing.assert_close(noise.eps[n // 2:], before[n // 2:], rtol=0, atol=0)
+    fresh, old = noise.eps[: n // 2].numpy(), before[: n // 2].numpy()
+    assert abs(np.mean(fresh * old)) < 0.05 and abs(fresh.std() - 1.0) < 0.05
+    with pytest.raises(ValueError, match="in \\[0, 1\\)"):
+        CorrelatedNoise(2, 2, 1.0, "cpu")
+    with pytest.raises(ValueError, match="--num-envs"):
+        noise.load_state_dict({"eps": torch.zeros(3, a)})
+
+
+def test_sample_with_given_noise_is_mean_plus_std_times_noise():
+    torch.manual_seed(0)
+    ac = make_ac("afr")
+    obs_history, _ = random_inputs(6)
+    noise = torch.randn(6, NUM_ACTIONS)
+    s = ac.sample(obs_history, noise)
+    dist = ac.distribution(obs_history)
+    torch.testing.assert_close(s.actions, dist.mean + dist.stddev * noise)
+    ref = (-0.5 * noise ** 2 - torch.log(dist.stddev) - 0.5 * math.log(2 * math.pi)).sum(-1)
+    torch.testing.assert_close(s.log_prob, ref.detach(), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="shape"):
+        ac.sample(obs_history, noise[:, :3])
+    with pytest.raises(ValueError, match="noise_correlation"):
+        PPOCfg(noise_correlation=1.0).validate()

@@ -101,6 +101,29 @@ def test_a_stop_request_saves_the_iteration_it_ends_on(tmp_path, small_env):
     assert len(rows) == 3 and sorted(p.name for p in tmp_path.glob("model_*.pt")) == ["model_1.pt", "model_3.pt"]
 
 
+@pytest.mark.parametrize("beta", [0.0, 0.8])
+def test_rollout_noise_has_the_configured_step_to_step_correlation(beta, small_env, tmp_path):
+    """PPOCfg.noise_correlation: the rollout's standardised noise (a - mu) / sigma correlates with the
+    previous step's by beta within an episode (0: white), and the noise state travels in the checkpoint."""
+    cfg = small_train_cfg(steps=24)
+    cfg.ppo.noise_correlation = beta
+    runner = OnPolicyRunner(small_env, cfg)
+    runner.rollout()
+    st = runner.storage
+    eps = ((st.actions - st.mu) / st.sigma).squeeze(-1)
+    same_episode = (1.0 - st.dones[:-1]).unsqueeze(-1).expand_as(eps[1:]).bool()
+    corr = (eps[1:] * eps[:-1])[same_episode].mean().item()
+    assert abs(corr - beta) < 0.12, corr
+    assert abs(eps.std().item() - 1.0) < 0.1
+    path = runner.save(tmp_path / "m.pt")
+    data = load_checkpoint(path)
+    assert ("exploration_noise" in data) == (beta > 0)
+    if beta > 0:
+        other = OnPolicyRunner(small_env, cfg)
+        other.load(path)
+        torch.testing.assert_close(other.noise.eps, runner.noise.eps, rtol=0, atol=0)
+
+
 @pytest.mark.parametrize("variant", ["afr", "afr_raw", "ppo"])
 def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
     ort = pytest.importorskip("onnxruntime")
@@ -129,7 +152,7 @@ def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
         torch.testing.assert_close(ts_masses, ac.estimate_masses(x).detach(), rtol=1e-5, atol=1e-5)
     spec = json.loads((tmp_path / "export" / "policy.json").read_text())
     assert spec["joint_names"][0] == "FR_hip_joint" and len(spec["joint_names"]) == 12
-    assert spec["action"]["action_scale"] == 0.5 and spec["timing"]["control_dt"] == pytest.approx(0.02)
+    assert spec["action"]["action_scale"] == cfg.env.action_scale == 1.0 and spec["timing"]["control_dt"] == pytest.approx(0.02)
     assert sum(part["size"] for part in spec["observation"]["layout"]) == 42
     assert spec["history"]["length"] == 5 and "oldest first" in spec["history"]["frame_order"]
 

@@ -1,0 +1,56 @@
+"""Exploration noise of the rollout: the standard-normal draws that ``ActorCritic.sample`` turns into
+actions, a_t = mu_t + sigma_t * eps_t.
+
+White noise (``PPOCfg.noise_correlation = 0``, rsl_rl's and legged_gym's habit) draws every eps_t afresh.
+With actions that are joint targets around a folded pose, independent draws only jitter the legs: a Go1
+lying supine on flat ground under white noise of std 1 at action scale 0.5 never tilted past 41 degrees
+from supine in 350 steps (0 of 64 worlds), while the same noise held for 5 steps tipped 46 of 64 past
+sideways (``benchmarks/RESULTS.md``). ``CorrelatedNoise`` keeps each draw for a while instead: an AR(1)
+(discretised Ornstein-Uhlenbeck) process, the exploration noise of DDPG (Lillicrap et al. 2016); colored
+noise for PPO's action sampling is studied by Hollenstein et al., "Colored Noise in PPO" (AAAI 2024).
+The policy's log-probabilities stay those of the per-step Gaussian N(mu_t, sigma_t), as in that work.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+class CorrelatedNoise:
+    """eps_t = beta * eps_{t-1} + sqrt(1 - beta^2) * xi_t per world and action, xi_t ~ N(0, 1).
+
+    Every eps_t is N(0, 1) (the process starts stationary), consecutive draws have correlation beta
+    (a correlation time of -1 / ln(beta) policy steps: beta = 0.8 is about 4.5 steps, 0.09 s at 50 Hz), and
+    a world whose episode ended starts again from an independent draw. Draws use torch's global RNG
+    on the noise's device, as ``Normal.rsample`` does for white noise, so a checkpoint's RNG state
+    covers them."""
+
+    def __init__(self, num_envs: int, num_actions: int, beta: float, device):
+        if not 0.0 <= beta < 1.0:
+            raise ValueError(f"noise correlation beta must be in [0, 1), got {beta}; 0 is white noise")
+        self.beta = float(beta)
+        self.innovation = math.sqrt(1.0 - self.beta * self.beta)
+        self.eps = torch.randn(num_envs, num_actions, device=device)
+
+    def step(self) -> torch.Tensor:
+        """Advance every world's process by one policy step and return eps_t (N, A) (a view, updated in
+        place by the next call)."""
+        self.eps.mul_(self.beta).add_(torch.randn_like(self.eps), alpha=self.innovation)
+        return self.eps
+
+    def restart(self, dones: torch.Tensor) -> None:
+        """Worlds with ``dones`` (N,) set begin their next episode from a fresh N(0, 1) draw."""
+        fresh = torch.randn_like(self.eps)
+        self.eps.copy_(torch.where(dones.reshape(-1, 1).bool(), fresh, self.eps))
+
+    def state_dict(self) -> dict:
+        return {"eps": self.eps.detach().cpu().clone(), "beta": torch.tensor(self.beta)}
+
+    def load_state_dict(self, data: dict) -> None:
+        eps = data["eps"]
+        if tuple(eps.shape) != tuple(self.eps.shape):
+            raise ValueError(f"saved exploration noise has shape {tuple(eps.shape)}, this run {tuple(self.eps.shape)}; "
+                             "resume with the same --num-envs")
+        self.eps.copy_(eps.to(self.eps.device))
