@@ -441,9 +441,9 @@ class PPOCfg:
     # Exploration noise of the rollout (afr_newton/exploration.py): 0 draws every step's Gaussian noise
     # afresh (rsl_rl's white noise); beta in (0, 1) correlates consecutive draws of a world,
     # eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t, marginally still N(0, 1) (0.8: a correlation time
-    # of ~4.5 policy steps). Not in the paper. White noise jitters the legs around the folded pose and
-    # does not tip a supine robot over; with 0.8 the CPU A/B learned to roll over (benchmarks/RESULTS.md,
-    # "Rolling over from supine").
+    # of ~4.5 policy steps). Not in the paper. From supine, std-1 noise at action scale 1 tipped 36 of 64
+    # robots onto their side with 0.8 against 15 with white noise, at half the motion penalty; the CPU
+    # A/B learned to roll over with 0.8 and not with 0 (benchmarks/RESULTS.md, "Rolling over from supine").
     noise_correlation: float = 0.8
 
     def validate(self) -> None:

@@ -2,13 +2,14 @@
 actions, a_t = mu_t + sigma_t * eps_t.
 
 White noise (``PPOCfg.noise_correlation = 0``, rsl_rl's and legged_gym's habit) draws every eps_t afresh.
-With actions that are joint targets around a folded pose, independent draws only jitter the legs: a Go1
-lying supine on flat ground under white noise of std 1 at action scale 0.5 never tilted past 41 degrees
-from supine in 350 steps (0 of 64 worlds), while the same noise held for 5 steps tipped 46 of 64 past
-sideways (``benchmarks/RESULTS.md``). ``CorrelatedNoise`` keeps each draw for a while instead: an AR(1)
-(discretised Ornstein-Uhlenbeck) process, the exploration noise of DDPG (Lillicrap et al. 2016); colored
-noise for PPO's action sampling is studied by Hollenstein et al., "Colored Noise in PPO" (AAAI 2024).
-The policy's log-probabilities stay those of the per-step Gaussian N(mu_t, sigma_t), as in that work.
+With actions that are joint targets around a folded pose, independent draws mostly jitter the legs:
+in one 350-step episode from supine on flat ground with std-1 noise at action scale 1, white noise tipped
+15 of 64 Go1s onto their side and AR(1) noise with beta 0.8 tipped 36, at about half the motion
+penalty (``benchmarks/exploration.py``, ``benchmarks/RESULTS.md``). ``CorrelatedNoise`` keeps each draw
+for a while: an AR(1) (discretised Ornstein-Uhlenbeck) process, the exploration noise of DDPG (Lillicrap
+et al. 2016); colored noise for PPO's action sampling is studied by Hollenstein et al., "Colored Noise
+in PPO" (AAAI 2024). The policy's log-probabilities stay those of the per-step Gaussian
+N(mu_t, sigma_t), as in that work.
 """
 
 from __future__ import annotations

@@ -110,7 +110,7 @@ def test_rollout_noise_has_the_configured_step_to_step_correlation(beta, small_e
     runner = OnPolicyRunner(small_env, cfg)
     runner.rollout()
     st = runner.storage
-    eps = ((st.actions - st.mu) / st.sigma).squeeze(-1)
+    eps = (st.actions - st.mu) / st.sigma  # (steps, envs, actions)
     same_episode = (1.0 - st.dones[:-1]).unsqueeze(-1).expand_as(eps[1:]).bool()
     corr = (eps[1:] * eps[:-1])[same_episode].mean().item()
     assert abs(corr - beta) < 0.12, corr
