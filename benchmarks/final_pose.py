@@ -1,0 +1,86 @@
+"""Where does a policy leave the robot? The pose behind a success rate of zero.
+
+Runs a checkpoint from the paper's supine starts (the evaluation env of ``afr-newton evaluate``: mean
+actions, Table III's ``payload`` randomization unless told otherwise), one episode per world, and prints
+every ``--every`` steps the percentiles over worlds of the base height (as a fraction of the robot's
+nominal standing height), g_z, feet in contact, trunk contact and the squared joint distance to the stand
+pose ||q - q_stand||^2, against each part of the stable-standing test (``SuccessCfg``). Worlds that
+succeeded are reset by the env, so the table covers the first episode only until then; the last lines
+give the mean joint offset q - q_stand per joint at the last step (policy order) and how many worlds
+failed each part of the test there.
+
+    python benchmarks/final_pose.py runs/go1_afr/model_1000.pt --terrain flat --episodes 32
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+import warp as wp
+
+wp.config.quiet = True
+
+from afr_newton.env import FallRecoveryEnv  # noqa: E402
+from afr_newton.evaluate import evaluation_env_cfg, load_policy  # noqa: E402
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("checkpoint")
+    p.add_argument("--terrain", nargs="+", default=["flat"])
+    p.add_argument("--episodes", type=int, default=32, help="worlds per terrain")
+    p.add_argument("--randomization", default="payload", choices=["table2", "payload", "none"])
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--every", type=int, default=50, help="print every this many steps")
+    args = p.parse_args()
+    ac, cfg = load_policy(args.checkpoint, device=args.device)
+    env = FallRecoveryEnv(evaluation_env_cfg(cfg.env, terrains=tuple(args.terrain), episodes=args.episodes,
+                                             device=args.device, seed=args.seed, randomization=args.randomization))
+    sc, spec = env.cfg.success, env.spec
+    q_stand, q_init = np.asarray(spec.q_stand), np.asarray(spec.q_init)
+    env.reset()
+    _, hist, _ = env.get_observations()
+    n = env.num_envs
+    running = np.ones(n, dtype=bool)
+    print(f"{args.checkpoint}: {env.cfg.robot}, terrains {', '.join(env.terrain.types)}, {n} worlds, supine starts, "
+          f"mean actions; percentiles 10 / 50 / 90 over the worlds still in their first episode")
+    print(f"test: height >= {sc.min_height_fraction} x nominal ({spec.nominal_height:.3f} m), g_z <= {sc.max_gravity_z}, "
+          f">= {sc.min_feet_in_contact} feet, trunk free, for {sc.hold_steps} steps")
+    print("| step | worlds | height x nominal | g_z | feet in contact | trunk contact (share) | ||q - q_stand||^2 [rad^2] |")
+    print("|---|---|---|---|---|---|---|")
+
+    def pct(x):
+        return " / ".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))
+
+    with torch.no_grad():
+        for t in range(env.max_episode_length - 1):
+            _, _, _, done, info = env.step(ac.act_inference(hist))
+            hist = info["obs_history"]
+            running &= ~done.cpu().numpy()
+            last = t == env.max_episode_length - 2
+            if (t + 1) % args.every and not last:
+                continue
+            if not running.any():
+                print(f"| {t + 1} | 0 | | | | | |")
+                break
+            r = running
+            h = info["base_height"].cpu().numpy()[r] / spec.nominal_height
+            gz = info["gravity"][:, 2].cpu().numpy()[r]
+            feet = env.foot_contact.numpy().sum(axis=1)[r]
+            trunk = env.trunk_contact.numpy()[r]
+            q = env.obs.numpy()[r, 6:18] / env.cfg.obs_scales.dof_pos + q_init  # o_t holds (q - q_init) * scale
+            d2 = ((q - q_stand) ** 2).sum(axis=1)
+            print(f"| {t + 1} | {int(r.sum())} | {pct(h)} | {pct(gz)} | {pct(feet)} | {trunk.mean():.2f} | {pct(d2)} |")
+    if running.any():
+        print("mean q - q_stand at the last step [rad]:", np.round((q - q_stand).mean(axis=0), 2).tolist())
+        fails = {"height": h < sc.min_height_fraction, "g_z": gz > sc.max_gravity_z,
+                 "feet": feet < sc.min_feet_in_contact, "trunk": trunk != 0}
+        print("worlds failing each part of the test at the last step:",
+              ", ".join(f"{k} {int(v.sum())} of {int(running.sum())}" for k, v in fails.items()))
+
+
+if __name__ == "__main__":
+    main()
