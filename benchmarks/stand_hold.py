@@ -11,14 +11,14 @@ no policy can be trained towards.
 ``--from-crouch FOLD RAMP`` asks the same of a crouching robot: it first holds the folded q_init (the
 zero action) for FOLD steps, so that it sinks onto its folded legs, then moves its PD target in a straight
 line to q_stand over RAMP steps and holds it. Statistics start once the ramp ends. It also prints the
-per-step reward terms (the env's reward with Table I's full weights: no runner, so no penalty curriculum) in three windows: the crouch (the
-last 20 folded steps), the ramp and settling (RAMP + 25 steps), and standing (from then until the first
-world succeeds, which resets it). If the robots stand up this way and standing pays more than the crouch,
-a policy stuck crouching is an exploration problem, not one of physics or reward.
+per-step reward terms (the env's reward with Table I's full weights: no runner, so no penalty
+curriculum) in three windows: the crouch (the last 20 folded steps), the ramp and settling (RAMP + 25
+steps), and standing (from then until the first world succeeds, which resets it). If the robots stand
+up this way and standing pays more than the crouch, a policy stuck crouching is an exploration problem,
+not one of physics or reward.
 
     python benchmarks/stand_hold.py --randomization table2 --num-envs 24
-    python benchmarks/stand_hold.py --randomization table2 --num-envs 24 --from-crouch 60 25 --steps 340 \
-        --set env.reward_params.penalty_curriculum_start=1.0
+    python benchmarks/stand_hold.py --randomization table2 --num-envs 24 --from-crouch 60 25 --steps 340
     python benchmarks/stand_hold.py --randomization payload --num-envs 8 --set env.success.min_height_fraction=0.8
 """
 
