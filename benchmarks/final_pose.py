@@ -36,6 +36,8 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--every", type=int, default=50, help="print every this many steps")
     args = p.parse_args()
+    if args.every < 1 or args.episodes < 1:
+        raise SystemExit(f"--every and --episodes must be >= 1, got {args.every} and {args.episodes}")
     ac, cfg = load_policy(args.checkpoint, device=args.device)
     env = FallRecoveryEnv(evaluation_env_cfg(cfg.env, terrains=tuple(args.terrain), episodes=args.episodes,
                                              device=args.device, seed=args.seed, randomization=args.randomization))
