@@ -65,7 +65,8 @@ def main() -> None:
         raise SystemExit(f"--from-crouch {fold} {ramp}: needs FOLD >= 20, RAMP >= 1 and FOLD + RAMP + 25 + hold_steps "
                          f"({env.cfg.success.hold_steps}) <= min(--steps, episode length) = "
                          f"{min(args.steps, env.cfg.episode_length)}; shorten them or raise --steps")
-    phases = {"crouch": (fold - 20, fold), "ramp and settle": (fold, settle_end), "standing": (settle_end, args.steps)}
+    phases = ({"crouch": (fold - 20, fold), "ramp and settle": (fold, settle_end), "standing": (settle_end, args.steps)}
+              if args.from_crouch is not None else {})
     phase_sums = {k: np.zeros(len(REWARD_TERMS) + 1) for k in phases}
     phase_steps = dict.fromkeys(phases, 0)
     any_success = False
@@ -79,7 +80,7 @@ def main() -> None:
         _, _, reward, done, info = env.step(hold * float(np.clip((t - fold + 1) / max(ramp, 1), 0.0, 1.0)))
         done, success = done.cpu().numpy(), info["successes"].cpu().numpy()
         for k, (a, b) in phases.items():
-            if args.from_crouch is not None and a <= t < b and not any_success:
+            if a <= t < b and not any_success:
                 phase_sums[k] += np.append(info["reward_terms"].cpu().numpy().mean(axis=0), float(reward.mean()))
                 phase_steps[k] += 1
         any_success |= bool(success.any())
