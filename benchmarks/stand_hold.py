@@ -31,6 +31,7 @@ import torch
 import warp as wp
 
 wp.config.quiet = True
+wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no per-module load lines
 
 from afr_newton.config import REWARD_TERMS, TerrainCfg, TrainCfg, apply_override, randomization_preset  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
