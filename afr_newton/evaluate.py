@@ -75,9 +75,12 @@ class Episodes:
     torques: np.ndarray  # (T, 12) applied torques of one world [N m]
 
 
-def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int | None = None) -> Episodes:
+def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int | None = None,
+                 on_step=None) -> Episodes:
     """Run every world to the end of its first episode (or ``max_steps``; a world still running then
-    reports its pose at that step)."""
+    reports its pose at that step). ``on_step(t, info, running)``, if given, is called after step ``t``
+    (0-based) with the step's ``info`` and a bool tensor of the worlds still in their first episode, e.g.
+    to record poses (``benchmarks/final_pose.py``)."""
     n = env.num_envs
     finished = torch.zeros(n, dtype=torch.bool, device=env.torch_device)
     success = torch.zeros(n, dtype=torch.bool, device=env.torch_device)
@@ -88,7 +91,7 @@ def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int
     _, hist, _ = env.get_observations()
     steps = max_steps or env.max_episode_length
     with torch.no_grad():
-        for _ in range(steps):
+        for t in range(steps):
             _, _, _, done, info = env.step(policy_fn(hist))
             hist = info["obs_history"]
             if torque_world is not None and not bool(finished[torque_world]):
@@ -98,6 +101,8 @@ def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int
             rtime = torch.where(new & info["successes"], info["recovery_time"], rtime)
             final_gz = torch.where(new, info["terminal_gravity"][:, 2], final_gz)
             finished |= done
+            if on_step is not None:
+                on_step(t, info, ~finished)
             if bool(finished.all()):
                 break
     final_gz = torch.where(finished, final_gz, info["terminal_gravity"][:, 2]).cpu().numpy()

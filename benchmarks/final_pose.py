@@ -17,14 +17,13 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-import torch
 import warp as wp
 
 wp.config.quiet = True
 wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no per-module load lines
 
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
-from afr_newton.evaluate import evaluation_env_cfg, load_policy  # noqa: E402
+from afr_newton.evaluate import evaluation_env_cfg, load_policy, run_episodes  # noqa: E402
 
 
 def main() -> None:
@@ -44,45 +43,43 @@ def main() -> None:
                                              device=args.device, seed=args.seed, randomization=args.randomization))
     sc, spec = env.cfg.success, env.spec
     q_stand, q_init = np.asarray(spec.q_stand), np.asarray(spec.q_init)
-    env.reset()
-    _, hist, _ = env.get_observations()
     n = env.num_envs
-    running = np.ones(n, dtype=bool)
     print(f"{args.checkpoint}: {env.cfg.robot}, terrains {', '.join(env.terrain.types)}, {n} worlds, supine starts, "
           f"mean actions; percentiles 10 / 50 / 90 over the worlds still in their first episode")
     print(f"test: height >= {sc.min_height_fraction} x nominal ({spec.nominal_height:.3f} m), g_z <= {sc.max_gravity_z}, "
           f">= {sc.min_feet_in_contact} feet, trunk free, for {sc.hold_steps} steps")
     print("| step | worlds | height x nominal | g_z | feet in contact | trunk contact (share) | ||q - q_stand||^2 [rad^2] |")
     print("|---|---|---|---|---|---|---|")
+    last_step = env.max_episode_length - 2  # the step before the time-out resets every world
+    pose = {}  # the last snapshot printed
 
     def pct(x):
         return " / ".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))
 
-    with torch.no_grad():
-        for t in range(env.max_episode_length - 1):
-            _, _, _, done, info = env.step(ac.act_inference(hist))
-            hist = info["obs_history"]
-            running &= ~done.cpu().numpy()
-            last = t == env.max_episode_length - 2
-            if (t + 1) % args.every and not last:
-                continue
-            if not running.any():
-                print(f"| {t + 1} | 0 | | | | | |")
-                break
-            r = running
-            h = info["base_height"].cpu().numpy()[r] / spec.nominal_height
-            gz = info["gravity"][:, 2].cpu().numpy()[r]
-            feet = env.foot_contact.numpy().sum(axis=1)[r]
-            trunk = env.trunk_contact.numpy()[r]
-            q = env.obs.numpy()[r, 6:18] / env.cfg.obs_scales.dof_pos + q_init  # o_t holds (q - q_init) * scale
-            d2 = ((q - q_stand) ** 2).sum(axis=1)
-            print(f"| {t + 1} | {int(r.sum())} | {pct(h)} | {pct(gz)} | {pct(feet)} | {trunk.mean():.2f} | {pct(d2)} |")
-    if running.any():
-        print("mean q - q_stand at the last step [rad]:", np.round((q - q_stand).mean(axis=0), 2).tolist())
-        fails = {"height": h < sc.min_height_fraction, "g_z": gz > sc.max_gravity_z,
-                 "feet": feet < sc.min_feet_in_contact, "trunk": trunk != 0}
+    def snapshot(t, info, running):
+        if (t + 1) % args.every and t != last_step:
+            return
+        r = running.cpu().numpy()
+        if not r.any():
+            print(f"| {t + 1} | 0 | | | | | |")
+            pose.clear()
+            return
+        pose["h"] = info["base_height"].cpu().numpy()[r] / spec.nominal_height
+        pose["gz"] = info["gravity"][:, 2].cpu().numpy()[r]
+        pose["feet"] = env.foot_contact.numpy().sum(axis=1)[r]
+        pose["trunk"] = env.trunk_contact.numpy()[r]
+        pose["q"] = env.obs.numpy()[r, 6:18] / env.cfg.obs_scales.dof_pos + q_init  # o_t holds (q - q_init) * scale
+        d2 = ((pose["q"] - q_stand) ** 2).sum(axis=1)
+        print(f"| {t + 1} | {int(r.sum())} | {pct(pose['h'])} | {pct(pose['gz'])} | {pct(pose['feet'])} | "
+              f"{pose['trunk'].mean():.2f} | {pct(d2)} |")
+
+    run_episodes(env, ac.act_inference, torque_world=None, max_steps=last_step + 1, on_step=snapshot)
+    if pose:
+        print("mean q - q_stand at the last step [rad]:", np.round((pose["q"] - q_stand).mean(axis=0), 2).tolist())
+        fails = {"height": pose["h"] < sc.min_height_fraction, "g_z": pose["gz"] > sc.max_gravity_z,
+                 "feet": pose["feet"] < sc.min_feet_in_contact, "trunk": pose["trunk"] != 0}
         print("worlds failing each part of the test at the last step:",
-              ", ".join(f"{k} {int(v.sum())} of {int(running.sum())}" for k, v in fails.items()))
+              ", ".join(f"{k} {int(v.sum())} of {len(pose['h'])}" for k, v in fails.items()))
 
 
 if __name__ == "__main__":

@@ -14,13 +14,25 @@ from afr_newton.evaluate import evaluation_env_cfg, run_episodes
 def test_a_standing_robot_succeeds_and_a_supine_one_does_not(stand_env):
     env = stand_env
     stand = env.actions_for_pose(env.spec.q_stand)
-    ep = run_episodes(env, lambda hist: stand, max_steps=env.cfg.success.hold_steps + 60)
+    seen = []  # on_step's (t, worlds still running, info's success flags)
+    ep = run_episodes(env, lambda hist: stand, max_steps=env.cfg.success.hold_steps + 60,
+                      on_step=lambda t, info, running: seen.append((t, running.cpu().numpy().copy(),
+                                                                     info["successes"].cpu().numpy().copy())))
     assert ep.success.all() and np.isfinite(ep.recovery_time).all()
     assert (ep.final_gravity_z < -0.99).all() and ep.upright.all() and len(ep.torques) > env.cfg.success.hold_steps
+    # the hook sees every step in order, until the step on which the last world finished (then the loop ends)
+    assert [t for t, _, _ in seen] == list(range(len(seen))) and len(seen) < env.cfg.success.hold_steps + 60
+    assert not seen[-1][1].any() and seen[-2][1].any()
+    for (_, before, _), (_, after, succ) in zip(seen, seen[1:]):
+        assert not (after & ~before).any()  # a finished world never runs again
+        assert ((before & ~after) == (before & succ)).all()  # here every world finishes by succeeding
 
     supine = FallRecoveryEnv(flat_cfg(4))
     fold = supine.actions_for_pose(supine.spec.q_init)
-    ep = run_episodes(supine, lambda hist: fold, max_steps=10, torque_world=None)
+    calls = []
+    ep = run_episodes(supine, lambda hist: fold, max_steps=10, torque_world=None,
+                      on_step=lambda t, info, running: calls.append(bool(running.all())))
+    assert calls == [True] * 10  # nobody finishes in 10 steps on its back
     assert not ep.success.any() and np.isnan(ep.recovery_time).all()
     assert (ep.final_gravity_z > np.cos(np.radians(ResetCfg().max_tilt_deg)) - 0.1).all()  # still on its back
     assert not ep.upright.any()
