@@ -57,12 +57,12 @@ def main() -> None:
         return " / ".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))
 
     def snapshot(t, info, running):
-        if (t + 1) % args.every and t != last_step:
-            return
         r = running.cpu().numpy()
-        if not r.any():
+        if not r.any():  # every world has finished its first episode (run_episodes stops here)
             print(f"| {t + 1} | 0 | | | | | |")
             pose.clear()
+            return
+        if (t + 1) % args.every and t != last_step:
             return
         pose["h"] = info["base_height"].cpu().numpy()[r] / spec.nominal_height
         pose["gz"] = info["gravity"][:, 2].cpu().numpy()[r]
