@@ -7,7 +7,16 @@ Heavy modules are imported on first use, so ``import afr_newton`` stays cheap.
 
 __version__ = "0.1.0"
 
-__all__ = ["FallRecoveryEnv", "config", "__version__"]
+__all__ = ["FallRecoveryEnv", "config", "quiet_warp", "__version__"]
+
+
+def quiet_warp() -> None:
+    """Keep Warp's start-up banner and per-module load lines out of progress bars and printed tables
+    (warnings still show). Call it before building an env."""
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
 
 
 def __getattr__(name):

@@ -17,6 +17,8 @@ import signal
 import sys
 from pathlib import Path
 
+from . import quiet_warp
+
 
 class StopRequest:
     """Ctrl-C (SIGINT) or SIGTERM during training: the first one lets the current iteration finish, then
@@ -61,7 +63,6 @@ def _terrain_types(arg: str) -> tuple[str, ...]:
 
 def cmd_train(args) -> int:
     import torch
-    import warp as wp
 
     from .checkpoint import latest_checkpoint
     from .config import TrainCfg, randomization_preset
@@ -69,7 +70,6 @@ def cmd_train(args) -> int:
     from .logger import TrainLogger
     from .runner import OnPolicyRunner, config_from_checkpoint
 
-    wp.config.quiet = True
     resume_path = None
     if args.resume:
         p = Path(args.resume)
@@ -254,17 +254,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _quiet_warp() -> None:
-    """Keep Warp's per-module load messages out of the progress bar (warnings still show)."""
-    import warp as wp
-
-    wp.config.quiet = True
-    wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    _quiet_warp()
+    quiet_warp()
     if args.command == "train" and args.num_envs is None and not args.resume:
         args.num_envs = 4096 if _device_default() == "cuda" else 32
     if args.command == "train" and args.iterations is None and not args.resume:

@@ -17,10 +17,10 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-import warp as wp
 
-wp.config.quiet = True
-wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no per-module load lines
+from afr_newton import quiet_warp
+
+quiet_warp()
 
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.evaluate import evaluation_env_cfg, load_policy, run_episodes  # noqa: E402

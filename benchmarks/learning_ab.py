@@ -25,8 +25,9 @@ import time
 import numpy as np
 import warp as wp
 
-wp.config.quiet = True
-wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
+from afr_newton import quiet_warp
+
+quiet_warp()
 
 from afr_newton.config import TerrainCfg, TrainCfg, apply_override, randomization_preset  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402

@@ -28,10 +28,10 @@ import argparse
 
 import numpy as np
 import torch
-import warp as wp
 
-wp.config.quiet = True
-wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no per-module load lines
+from afr_newton import quiet_warp
+
+quiet_warp()
 
 from afr_newton.config import REWARD_TERMS, TerrainCfg, TrainCfg, apply_override, randomization_preset  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402

@@ -29,8 +29,9 @@ import time
 import torch
 import warp as wp
 
-wp.config.quiet = True
-wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no per-module load lines
+from afr_newton import quiet_warp
+
+quiet_warp()
 
 from afr_newton.config import TrainCfg, apply_override  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402

@@ -3,10 +3,10 @@
 import dataclasses
 
 import pytest
-import warp as wp
 
-wp.config.quiet = True
-wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no per-module load lines
+from afr_newton import quiet_warp
+
+quiet_warp()
 
 from afr_newton.config import EnvCfg, Range, TerrainCfg, randomization_preset  # noqa: E402
 
