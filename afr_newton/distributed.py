@@ -30,8 +30,8 @@ class DistInfo:
 
 def from_environment() -> DistInfo:
     """Rank, world size and local rank from torchrun's environment variables (1 process if unset)."""
-    return DistInfo(int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)),
-                    int(os.environ.get("LOCAL_RANK", 0)))
+    return DistInfo(int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1")),
+                    int(os.environ.get("LOCAL_RANK", "0")))
 
 
 def init(info: DistInfo, device: str) -> None:

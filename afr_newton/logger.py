@@ -20,15 +20,15 @@ class TrainLogger:
         self.csv_path = self.dir / "progress.csv"
         self._fields: list[str] | None = None
         if self.csv_path.exists():
-            with open(self.csv_path, newline="") as f:
-                header = next(csv.reader(f), None)
-            self._fields = header
+            self._fields = self._truncate_csv(start)
         self.tb = None
         if tensorboard:
             try:
                 from torch.utils.tensorboard import SummaryWriter  # needs the tensorboard package
 
-                self.tb = SummaryWriter(log_dir=str(self.dir))
+                # a run resumed from an older checkpoint than its last logged iteration hides those
+                # iterations' events (they are logged again by the resumed run)
+                self.tb = SummaryWriter(log_dir=str(self.dir), purge_step=start + 1 if start > 0 else None)
             except Exception:  # tensorboard not installed: CSV only
                 self.tb = None
         self.bar = None
@@ -36,6 +36,24 @@ class TrainLogger:
             from tqdm import tqdm
 
             self.bar = tqdm(total=total, initial=start, desc="train", unit="it", dynamic_ncols=True)
+
+    def _truncate_csv(self, start: int) -> list[str] | None:
+        """Keep the header and the rows of iterations <= ``start`` (the iteration training resumes after):
+        a run that stopped without saving, e.g. killed, logged iterations its last checkpoint lacks, and
+        the resumed run logs them again. Returns the header (None for an empty file)."""
+        with open(self.csv_path, newline="") as f:
+            rows = list(csv.reader(f))
+        if not rows:
+            return None
+        header, body = rows[0], rows[1:]
+        col = header.index("iteration") if "iteration" in header else None
+        keep = [r for r in body if col is None or not r or float(r[col]) <= start]
+        if len(keep) != len(body):
+            tmp = self.csv_path.with_suffix(".csv.tmp")
+            with open(tmp, "w", newline="") as f:
+                csv.writer(f).writerows([header, *keep])
+            os.replace(tmp, self.csv_path)
+        return header
 
     def log(self, iteration: int, scalars: dict[str, float]) -> None:
         row = {"iteration": iteration, **scalars}

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-import torch
 
 from afr_newton import quiet_warp
 

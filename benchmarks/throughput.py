@@ -235,7 +235,6 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
         out["stage_ms_per_step"] = {k: 1e3 * v for k, v in stages.items()}
     out["b_over_a"] = out["env_steps_per_s"] / out["physics_env_steps_per_s"]
     out["c_over_a"] = out["train_env_steps_per_s"] / out["physics_env_steps_per_s"]
-    del runner, env
     return out
 
 

@@ -35,6 +35,26 @@ def params(runner):
     return {k: v.detach().clone() for k, v in runner.ac.state_dict().items()}
 
 
+def test_log_resumed_from_an_older_checkpoint_drops_the_iterations_after_it(tmp_path):
+    """A run killed at iteration 5 whose last checkpoint is iteration 3 logs 4 and 5 again on resume: the
+    CSV must hold each iteration once, in order."""
+    import csv
+
+    from afr_newton.logger import TrainLogger
+
+    log = TrainLogger(tmp_path, total=10, tensorboard=False, progress=False)
+    for it in range(1, 6):
+        log.log(it, {"mean_reward": float(it)})
+    log.close()
+    log = TrainLogger(tmp_path, total=10, start=3, tensorboard=False, progress=False)
+    for it in (4, 5, 6):
+        log.log(it, {"mean_reward": 10.0 * it})
+    log.close()
+    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4, 5, 6]
+    assert [float(r["mean_reward"]) for r in rows] == [1.0, 2.0, 3.0, 40.0, 50.0, 60.0]
+
+
 def test_resume_is_bit_for_bit(tmp_path):
     cfg = small_train_cfg()
     r1 = OnPolicyRunner(FallRecoveryEnv(cfg.env), cfg, log_dir=tmp_path)
