@@ -94,6 +94,10 @@ def cmd_train(args) -> int:
         cfg.save_interval = args.save_interval
         name = args.run_name or f"{args.robot}_{args.variant}_{args.terrain.replace(',', '+')}_s{args.seed}"
         run_dir = Path(args.log_dir) / name
+        existing = latest_checkpoint(run_dir)
+        if existing is not None:  # a new run would overwrite its checkpoints and log
+            raise ValueError(f"{run_dir} already holds a run ({existing.name}): continue it with "
+                             f"`afr-newton train --resume {run_dir}`, or start another with --run-name NAME")
     from .config import apply_override
 
     for assignment in args.set or ():

@@ -32,6 +32,10 @@ def test_train_resume_evaluate(tmp_path, capsys):
     assert "resumed from" in capsys.readouterr().out and (run / "model_3.pt").exists()
     rows = list(csv.DictReader(open(run / "progress.csv")))
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    # a new run under the same name would overwrite it: refused, with the command that continues it
+    assert main(args + ["--iterations", "2"]) == 2
+    assert "--resume" in capsys.readouterr().err and (run / "model_3.pt").exists()
+    assert len(list(csv.DictReader(open(run / "progress.csv")))) == 3
     assert {"success_rate", "recovery_time", "mean_level", "estimator_rmse_kg", "reward/target_posture"} <= rows[0].keys()
     out = tmp_path / "eval"
     assert main(["evaluate", str(run / "model_3.pt"), "--terrain", "flat", "--episodes", "2", "--device", "cpu",
