@@ -21,14 +21,15 @@ class CheckpointError(RuntimeError):
     """A checkpoint that is missing, corrupt, or from an incompatible version/config."""
 
 
-def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
+def atomic_write(path: str | os.PathLike, write, *, mode: str = "wb", newline: str | None = None) -> Path:
+    """``write(f)`` into a temporary file in ``path``'s folder, flushed to disk and renamed over ``path``:
+    a crash leaves the old file or the new one, never half of one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = {"format": FORMAT, "version": VERSION, **payload}
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(data, f)
+        with os.fdopen(fd, mode, newline=newline) as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -37,6 +38,11 @@ def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
+    data = {"format": FORMAT, "version": VERSION, **payload}
+    return atomic_write(path, lambda f: torch.save(data, f))
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:

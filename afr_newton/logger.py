@@ -49,10 +49,9 @@ class TrainLogger:
         col = header.index("iteration") if "iteration" in header else None
         keep = [r for r in body if col is None or not r or float(r[col]) <= start]
         if len(keep) != len(body):
-            tmp = self.csv_path.with_suffix(".csv.tmp")
-            with open(tmp, "w", newline="") as f:
-                csv.writer(f).writerows([header, *keep])
-            os.replace(tmp, self.csv_path)
+            from .checkpoint import atomic_write
+
+            atomic_write(self.csv_path, lambda f: csv.writer(f).writerows([header, *keep]), mode="w", newline="")
         return header
 
     def log(self, iteration: int, scalars: dict[str, float]) -> None:
