@@ -298,17 +298,22 @@ class OnPolicyRunner:
             torch.cuda.set_rng_state(rng["cuda"].cpu(), self.device)
 
 
+# NetworkCfg fields that change no parameter: a resumed run may set them anew (e.g. a lower std floor)
+NETWORK_FIELDS_FREE_ON_RESUME = ("init_std", "min_std")
+
+
 def _check_compatible(saved: TrainCfg, current: TrainCfg, path) -> None:
-    problems = []
-    if saved.network != current.network:
-        problems.append(f"network {saved.network.variant} vs {current.network.variant} (or sizes differ)")
+    problems = [f"network.{f.name} {getattr(saved.network, f.name)!r} (checkpoint) vs {getattr(current.network, f.name)!r}"
+                for f in dataclasses.fields(saved.network)
+                if f.name not in NETWORK_FIELDS_FREE_ON_RESUME
+                and getattr(saved.network, f.name) != getattr(current.network, f.name)]
     if saved.env.robot != current.env.robot:
         problems.append(f"robot {saved.env.robot} vs {current.env.robot}")
     if saved.env.history_length != current.env.history_length:
         problems.append("history length")
     if problems:
         raise CheckpointError(f"{path} was trained with a different setup: {'; '.join(problems)}. "
-                              "Pass the same --variant/--robot, or start a new run.")
+                              "Pass the same --variant/--robot (and network settings), or start a new run.")
 
 
 def config_from_checkpoint(path) -> TrainCfg:

@@ -9,7 +9,12 @@ succeeded are reset by the env, so the table covers the first episode only until
 give the mean joint offset q - q_stand per joint at the last step (policy order) and how many worlds
 failed each part of the test there.
 
+``--sample`` draws the actions as training does (the policy's std times its exploration noise, correlated
+as ``PPOCfg.noise_correlation`` says) instead of the mean: how the policy fares under the noise that the
+training success rate, and so the terrain curriculum, sees.
+
     python benchmarks/final_pose.py runs/go1_afr/model_1000.pt --terrain flat --episodes 32
+    python benchmarks/final_pose.py runs/go1_afr/model_1000.pt --terrain flat --episodes 32 --sample
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ quiet_warp()
 
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.evaluate import evaluation_env_cfg, load_policy, run_episodes  # noqa: E402
+from afr_newton.exploration import CorrelatedNoise  # noqa: E402
 
 
 def main() -> None:
@@ -35,6 +41,7 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--every", type=int, default=50, help="print every this many steps")
+    p.add_argument("--sample", action="store_true", help="sample actions with the training noise instead of the mean")
     args = p.parse_args()
     if args.every < 1 or args.episodes < 1:
         raise SystemExit(f"--every and --episodes must be >= 1, got {args.every} and {args.episodes}")
@@ -44,10 +51,20 @@ def main() -> None:
     sc, spec = env.cfg.success, env.spec
     q_stand, q_init = np.asarray(spec.q_stand), np.asarray(spec.q_init)
     n = env.num_envs
+    policy, actions = ac.act_inference, "mean actions"
+    if args.sample:
+        beta = cfg.ppo.noise_correlation
+        noise = CorrelatedNoise(n, env.num_actions, beta, env.torch_device) if beta > 0.0 else None
+
+        def policy(hist):
+            return ac.sample(hist, None if noise is None else noise.step()).actions
+
+        actions = f"sampled actions (noise correlation {beta})"
     print(f"{args.checkpoint}: {env.cfg.robot}, terrains {', '.join(env.terrain.types)}, {n} worlds, supine starts, "
-          f"mean actions; percentiles 10 / 50 / 90 over the worlds still in their first episode")
+          f"{actions}; percentiles 10 / 50 / 90 over the worlds still in their first episode")
     print(f"test: height >= {sc.min_height_fraction} x nominal ({spec.nominal_height:.3f} m), g_z <= {sc.max_gravity_z}, "
-          f">= {sc.min_feet_in_contact} feet, trunk free, for {sc.hold_steps} steps")
+          f">= {sc.min_feet_in_contact} feet, trunk free, speed < {sc.max_lin_speed} m/s, angular speed < "
+          f"{sc.max_ang_speed} rad/s, for {sc.hold_steps} steps")
     print("| step | worlds | height x nominal | g_z | feet in contact | trunk contact (share) | ||q - q_stand||^2 [rad^2] |")
     print("|---|---|---|---|---|---|---|")
     last_step = env.max_episode_length - 2  # the step before the time-out resets every world
@@ -68,16 +85,21 @@ def main() -> None:
         pose["gz"] = info["gravity"][:, 2].cpu().numpy()[r]
         pose["feet"] = env.foot_contact.numpy().sum(axis=1)[r]
         pose["trunk"] = env.trunk_contact.numpy()[r]
+        pose["v"] = np.linalg.norm(env.base_lin_vel.numpy()[r], axis=1)
+        pose["w"] = np.linalg.norm(env.base_ang_vel.numpy()[r], axis=1)
         pose["q"] = env.obs.numpy()[r, 6:18] / env.cfg.obs_scales.dof_pos + q_init  # o_t holds (q - q_init) * scale
         d2 = ((pose["q"] - q_stand) ** 2).sum(axis=1)
         print(f"| {t + 1} | {int(r.sum())} | {pct(pose['h'])} | {pct(pose['gz'])} | {pct(pose['feet'])} | "
               f"{pose['trunk'].mean():.2f} | {pct(d2)} |")
 
-    run_episodes(env, ac.act_inference, torque_world=None, max_steps=last_step + 1, on_step=snapshot)
+    episodes = run_episodes(env, policy, torque_world=None, max_steps=last_step + 1, on_step=snapshot)
+    rt = episodes.recovery_time[episodes.success]
+    print(f"success: {int(episodes.success.sum())} of {n}" + (f", recovery time {np.mean(rt):.2f} s" if len(rt) else ""))
     if pose:
         print("mean q - q_stand at the last step [rad]:", np.round((pose["q"] - q_stand).mean(axis=0), 2).tolist())
         fails = {"height": pose["h"] < sc.min_height_fraction, "g_z": pose["gz"] > sc.max_gravity_z,
-                 "feet": pose["feet"] < sc.min_feet_in_contact, "trunk": pose["trunk"] != 0}
+                 "feet": pose["feet"] < sc.min_feet_in_contact, "trunk": pose["trunk"] != 0,
+                 "speed": pose["v"] >= sc.max_lin_speed, "angular speed": pose["w"] >= sc.max_ang_speed}
         print("worlds failing each part of the test at the last step:",
               ", ".join(f"{k} {int(v.sum())} of {len(pose['h'])}" for k, v in fails.items()))
 

@@ -87,13 +87,35 @@ def test_checkpoint_errors(tmp_path, small_env):
     runner = OnPolicyRunner(small_env, cfg)
     path = runner.save(tmp_path / "model_0.pt")
     other = small_train_cfg(variant="ppo")
-    with pytest.raises(CheckpointError, match="different setup"):
+    with pytest.raises(CheckpointError, match=r"different setup: network.variant 'afr' \(checkpoint\) vs 'ppo'"):
         OnPolicyRunner(small_env, other).load(path)
+    wider = small_train_cfg()
+    wider.network = dataclasses.replace(wider.network, actor_hidden=(64, 32))
+    with pytest.raises(CheckpointError, match=r"network.actor_hidden \(64, 64\) \(checkpoint\) vs \(64, 32\)"):
+        OnPolicyRunner(small_env, wider).load(path)
     data = torch.load(path, weights_only=True)  # loads without arbitrary pickle
     data["version"] = 999
     torch.save(data, tmp_path / "future.pt")
     with pytest.raises(CheckpointError, match="version"):
         load_checkpoint(tmp_path / "future.pt")
+
+
+def test_resume_may_lower_the_std_floor(tmp_path, small_env):
+    """network.min_std changes no parameter: a run resumes with a new floor (``--set network.min_std=``), the
+    weights load as saved and the policy's std moves by the change of floor."""
+    cfg = small_train_cfg()
+    runner = OnPolicyRunner(small_env, cfg)
+    path = runner.save(tmp_path / "model_0.pt")
+    lower = small_train_cfg()
+    lower.network = dataclasses.replace(lower.network, min_std=0.01)
+    resumed = OnPolicyRunner(small_env, lower)
+    resumed.load(path)
+    for k, v in params(runner).items():
+        torch.testing.assert_close(params(resumed)[k], v, rtol=0, atol=0)
+    hist = torch.randn(4, small_env.num_obs * small_env.history_length)
+    std_before = runner.ac.distribution(hist).stddev
+    std_after = resumed.ac.distribution(hist).stddev
+    torch.testing.assert_close(std_before - std_after, torch.full_like(std_before, cfg.network.min_std - 0.01))
 
 
 def test_a_stop_request_saves_the_iteration_it_ends_on(tmp_path, small_env):
