@@ -202,6 +202,7 @@ class TerrainRanges:
 
 
 TERRAIN_COLLISION = ("global", "per_world")
+CURRICULUM_PROMOTION = ("success", "standing")
 
 
 @dataclass
@@ -219,6 +220,14 @@ class TerrainCfg:
     # Curriculum: worlds start at levels in [0, max_init_level].
     max_init_level: int = 3
     curriculum: bool = True
+    # What moves a world one level up when its episode ends (our choice; the paper does not say).
+    # "success": the stable-standing test held for SuccessCfg.hold_steps. "standing": that, or an episode
+    # that timed out standing: level (SuccessCfg.max_gravity_z), trunk free and at least
+    # SuccessCfg.min_height_fraction high at its last step (feet and velocities are not asked). Under
+    # the exploration noise of training a policy that always succeeds with its mean action passed the
+    # 100-step test in 0 of 32 episodes (benchmarks/RESULTS.md, "Why training never succeeds"), so with
+    # "success" the curriculum could only move worlds down.
+    curriculum_promotion: str = "standing"
     # How the physics sees the terrain's boxes (our choice, measured in benchmarks/RESULTS.md):
     # "global": every box is one static shape shared by all worlds (world -1);
     # "per_world": each world holds copies of the boxes near its robot in its own static box slots,
@@ -369,6 +378,9 @@ class EnvCfg:
         if self.terrain.collision not in TERRAIN_COLLISION:
             raise ValueError(f"TerrainCfg.collision must be one of {', '.join(TERRAIN_COLLISION)}, "
                              f"got {self.terrain.collision!r}")
+        if self.terrain.curriculum_promotion not in CURRICULUM_PROMOTION:
+            raise ValueError(f"TerrainCfg.curriculum_promotion must be one of {', '.join(CURRICULUM_PROMOTION)}, "
+                             f"got {self.terrain.curriculum_promotion!r}")
         if not (self.terrain.collision_cell_size > 0.0 and self.terrain.collision_margin >= 0.0):
             raise ValueError("TerrainCfg.collision_cell_size must be > 0 m and collision_margin >= 0 m")
         if self.contacts.per_world < 1 or self.contacts.pairs_per_world < 1:
@@ -432,12 +444,12 @@ class PPOCfg:
     normalize_mass_targets: bool = True
     empirical_normalization: bool = True
     # On CUDA, record one mini-batch step (gather, forward, losses, backward, clip, Adam) as a CUDA graph
-    # and replay it: the eager update is bound by kernel-launch overhead (0.16 s per iteration at any
-    # world count on an H100, benchmarks/RESULTS.md). Single process only, and when the batch splits into
-    # equal mini-batches; else the eager loop. Off until measured on a GPU: its fixed-buffer path is
-    # checked on the CPU, the recording itself only by tests/test_learner.py on a CUDA machine (and
-    # benchmarks/ppo_update.py), which no session has run yet.
-    cuda_graph: bool = False
+    # and replay it: the eager update is bound by kernel-launch overhead. H100, 2026-12-17
+    # (benchmarks/ppo_update.py, benchmarks/RESULTS.md): 0.186 -> 0.073 s per update at 4096 worlds,
+    # 0.173 -> 0.129 s at 8192, weights bit-identical to the eager loop's after four updates. Single
+    # process only, and when the batch splits into equal mini-batches; else (and on the CPU) the eager
+    # loop, which is also the fallback if the driver refuses the capture.
+    cuda_graph: bool = True
     # Exploration noise of the rollout (afr_newton/exploration.py): 0 draws every step's Gaussian noise
     # afresh (rsl_rl's white noise); beta in (0, 1) correlates consecutive draws of a world,
     # eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t, marginally still N(0, 1) (0.8: a correlation time
@@ -528,6 +540,7 @@ def to_dict(cfg) -> dict:
 ADDED_LATER: dict[tuple[type, str], object] = {
     (DomainRandomization, "rigid_body_interval"): 1,
     (PPOCfg, "noise_correlation"): 0.0,
+    (TerrainCfg, "curriculum_promotion"): "success",
 }
 
 

@@ -222,6 +222,7 @@ class FallRecoveryEnv:
         self.stand_count = z(n, dtype=int)
         self.stand_start = z(n, dtype=int)
         self.success = z(n, dtype=int)
+        self.promote = z(n, dtype=int)  # the ended episode moves its world a curriculum level up
         self.time_out = z(n, dtype=int)
         self.done = z(n, dtype=int)
         self.valid = z(n, dtype=int)
@@ -386,7 +387,7 @@ class FallRecoveryEnv:
         n, m = self.num_envs, sc.model
         seed = int(cfg.seed)
         self._launch(resets.curriculum_kernel, n, [
-            mask, self.success, self.valid, int(cfg.terrain.curriculum and curriculum), self.terrain.num_levels, seed,
+            mask, self.promote, self.valid, int(cfg.terrain.curriculum and curriculum), self.terrain.num_levels, seed,
             self.episode_index, self.episode_start, self.levels,
         ])
         self._launch(randomization.sample_randomization_kernel, n, [
@@ -489,6 +490,11 @@ class FallRecoveryEnv:
             sc.min_feet_in_contact, sc.max_lin_speed, sc.max_ang_speed, sc.hold_steps, cfg.episode_length, cfg.policy_dt, self.episode_start,
             self.episode_step, self.stand_count, self.stand_start, self.success, self.time_out, self.done,
             self.recovery_time,
+        ])
+        self._launch(terminations.promotion_kernel, n, [
+            self.success, self.time_out, self.gravity_b, self.base_height, self.trunk_contact,
+            int(cfg.terrain.curriculum_promotion == "standing"), sc.max_gravity_z,
+            sc.min_height_fraction * self.spec.nominal_height, self.promote,
         ])
         self._launch(_valid_kernel, n, [self.nonfinite, self.valid])
         self._launch(rewards.reward_kernel, n, [

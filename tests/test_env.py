@@ -122,6 +122,29 @@ def test_success_detection(stand_env):
     assert start >= 60 and first_success[4] == start + 100
 
 
+@pytest.mark.parametrize("promotion", ["standing", "success"])
+def test_a_time_out_standing_moves_the_curriculum_up_only_under_standing_promotion(promotion):
+    """Episodes of 30 steps (shorter than the 100-step hold, so nobody can succeed): world 0 stands in
+    q_stand, world 1 lies supine. At the time-out "standing" promotion moves the standing world a level
+    up, "success" moves it down; the supine world goes down under both."""
+    cfg = flat_cfg(2, spawn_upright=True, episode_length=30)
+    cfg.randomization = randomization_preset("none")
+    cfg.reset = dataclasses.replace(cfg.reset, max_drop=0.0)
+    cfg.terrain = TerrainCfg(types=("flat",), num_levels=3, max_init_level=0, curriculum_promotion=promotion)
+    env = FallRecoveryEnv(cfg)
+    env.reset()
+    env.levels.fill_(1)
+    env.set_pose([1], base_pos=[[0.0, 0.0, 0.15]], base_quat=[[1.0, 0.0, 0.0, 0.0]], joint_pos=[env.spec.q_init])
+    stand = env.actions_for_pose(env.spec.q_stand)
+    for t in range(1, 31):
+        _, _, _, done, info = env.step(stand)
+        if t < 30:
+            assert not bool(done.any())
+    assert bool(info["time_outs"].all()) and not bool(info["successes"].any())
+    assert info["terminal_gravity"][0, 2] < -0.95 and info["terminal_gravity"][1, 2] > 0.5  # standing, supine
+    assert info["levels"].tolist() == ([2, 0] if promotion == "standing" else [0, 0])
+
+
 # ------------------------------------------------------------------------------------------------
 # domain randomization
 # ------------------------------------------------------------------------------------------------

@@ -372,6 +372,29 @@ def test_curriculum_kernel_matches_the_reference_rule():
     assert np.all(got[~counted] == levels[~counted])
 
 
+def test_promotion_kernel_matches_a_numpy_reference():
+    """Curriculum promotion: success always; with promote_standing also a time-out that ended level, tall
+    enough and with the trunk free (feet and velocities not asked); never a time-out lying or low."""
+    n = 500
+    success = (RNG.random(n) > 0.8).astype(np.int32)
+    time_out = ((RNG.random(n) > 0.4) & (success == 0)).astype(np.int32)
+    g = RNG.normal(size=(n, 3)).astype(np.float32)
+    g[RNG.random(n) > 0.5] = [0.0, 0.0, -1.0]  # half of them level
+    g += RNG.normal(scale=0.05, size=(n, 3)).astype(np.float32)
+    height = RNG.uniform(0.0, 0.4, n).astype(np.float32)
+    trunk = (RNG.random(n) > 0.7).astype(np.float32)
+    max_gz, min_h = -0.95, 0.16
+    standing = (g[:, 2] <= max_gz) & (height >= min_h) & (trunk < 0.5)
+    for promote_standing in (0, 1):
+        out = wp.zeros(n, dtype=int, device=DEV)
+        wp.launch(terminations.promotion_kernel, dim=n,
+                  inputs=[wp.array(success, dtype=int, device=DEV), wp.array(time_out, dtype=int, device=DEV), wpa(g, wp.vec3), wpa(height), wpa(trunk),
+                          promote_standing, max_gz, min_h, out], device=DEV)
+        ref = (success == 1) | (bool(promote_standing) & (time_out == 1) & standing)
+        np.testing.assert_array_equal(out.numpy().astype(bool), ref)
+    assert ((time_out == 1) & standing).sum() > 20 and ((time_out == 1) & ~standing).sum() > 20
+
+
 def test_height_map_on_a_stair_tile_matches_the_exact_geometry():
     from afr_newton.config import TerrainCfg
     from afr_newton.terrain import TerrainGrid

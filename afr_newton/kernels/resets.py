@@ -13,7 +13,7 @@ GEO_BOX = wp.constant(7)
 @wp.kernel
 def curriculum_kernel(
     mask: wp.array[int],
-    success: wp.array[int],
+    promote: wp.array[int],
     valid: wp.array[int],
     enabled: int,
     num_levels: int,
@@ -23,17 +23,19 @@ def curriculum_kernel(
     # outputs
     levels: wp.array[int],
 ):
-    """Success moves a world one level harder, failure one easier (not below 0); a world that clears
-    the top level goes to a uniformly random level (Curriculum section; legged_gym's rule). A world reset
-    for non-finite physics (``valid == 0``) keeps its level: its episode says nothing about the policy;
-    nor does the failure of a first episode cut short by a start part-way (``episode_start > 0``)."""
+    """An episode end flagged in ``promote`` (success, or what TerrainCfg.curriculum_promotion also
+    counts: terminations.promotion_kernel) moves a world one level harder, any other one level easier
+    (not below 0); a world promoted on the top level goes to a uniformly random level (Curriculum
+    section; legged_gym's rule). A world reset for non-finite physics (``valid == 0``) keeps its level:
+    its episode says nothing about the policy; nor does the unpromoted end of a first episode cut short
+    by a start part-way (``episode_start > 0``)."""
     w = wp.tid()
     if mask[w] == 0 or enabled == 0 or valid[w] == 0:
         return
-    if success[w] == 0 and episode_start[w] > 0:
+    if promote[w] == 0 and episode_start[w] > 0:
         return
     lvl = levels[w]
-    if success[w] != 0:
+    if promote[w] != 0:
         lvl = lvl + 1
         if lvl >= num_levels:
             rng = wp.rand_init(seed + 7919 * episode_index[w], 2 * w)

@@ -86,3 +86,32 @@ def termination_kernel(
     bad = nonfinite[w] != 0
     done[w] = wp.where(ok or out or bad, 1, 0)
     recovery_time[w] = wp.where(ok, float(stand_start[w] - episode_start[w]) * policy_dt, -1.0)
+
+
+@wp.func
+def ended_standing(g: wp.vec3, height: float, trunk_contact: float, max_gravity_z: float, min_height: float) -> bool:
+    """The static part of the stable-standing test without the feet: level, tall enough, trunk free."""
+    return g[2] <= max_gravity_z and height >= min_height and trunk_contact < 0.5
+
+
+@wp.kernel
+def promotion_kernel(
+    success: wp.array[int],
+    time_out: wp.array[int],
+    gravity_b: wp.array[wp.vec3],
+    base_height: wp.array[float],
+    trunk_contact: wp.array[float],
+    promote_standing: int,
+    max_gravity_z: float,
+    min_height: float,
+    # output
+    promote: wp.array[int],
+):
+    """Whether an episode that ended on this step moves its world one curriculum level up
+    (TerrainCfg.curriculum_promotion): success, or with ``promote_standing`` a time-out that ended
+    standing (``ended_standing``). Only read for worlds that are done."""
+    w = wp.tid()
+    up = success[w] != 0
+    if promote_standing != 0 and time_out[w] != 0:
+        up = up or ended_standing(gravity_b[w], base_height[w], trunk_contact[w], max_gravity_z, min_height)
+    promote[w] = wp.where(up, 1, 0)
