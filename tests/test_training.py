@@ -129,13 +129,14 @@ def test_a_stop_request_saves_the_iteration_it_ends_on(tmp_path, small_env):
     cfg = small_train_cfg()
     cfg.save_interval = 100
     runner = OnPolicyRunner(small_env, cfg, log_dir=tmp_path)
+    before = signal.getsignal(signal.SIGINT)  # Python's default, or SIG_IGN in a background job
     with StopRequest() as stop:
         os.kill(os.getpid(), signal.SIGINT)
         assert stop()  # handled, no KeyboardInterrupt
         rows = runner.learn(5, stop=stop)
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGTERM)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored on exit
+    assert signal.getsignal(signal.SIGINT) is before  # restored on exit
     assert len(rows) == 1 and runner.iteration == 1
     assert [p.name for p in tmp_path.glob("model_*.pt")] == ["model_1.pt"]
     assert load_checkpoint(tmp_path / "model_1.pt")["iteration"] == 1

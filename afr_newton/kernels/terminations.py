@@ -6,6 +6,12 @@ from .contacts import feet_in_contact
 
 
 @wp.func
+def ended_standing(g: wp.vec3, height: float, trunk_contact: float, max_gravity_z: float, min_height: float) -> bool:
+    """The static part of the stable-standing test without the feet: level, tall enough, trunk free."""
+    return g[2] <= max_gravity_z and height >= min_height and trunk_contact < 0.5
+
+
+@wp.func
 def is_stable_standing(
     g: wp.vec3,
     height: float,
@@ -22,9 +28,7 @@ def is_stable_standing(
     """Level (g_z <= max_gravity_z), on its feet (at least ``min_feet`` in contact, trunk free), tall
     enough above the terrain, and nearly still."""
     return (
-        g[2] <= max_gravity_z
-        and height >= min_height
-        and trunk_contact < 0.5
+        ended_standing(g, height, trunk_contact, max_gravity_z, min_height)
         and feet >= float(min_feet)
         and wp.length(lin_vel) < max_lin_speed
         and wp.length(ang_vel) < max_ang_speed
@@ -86,12 +90,6 @@ def termination_kernel(
     bad = nonfinite[w] != 0
     done[w] = wp.where(ok or out or bad, 1, 0)
     recovery_time[w] = wp.where(ok, float(stand_start[w] - episode_start[w]) * policy_dt, -1.0)
-
-
-@wp.func
-def ended_standing(g: wp.vec3, height: float, trunk_contact: float, max_gravity_z: float, min_height: float) -> bool:
-    """The static part of the stable-standing test without the feet: level, tall enough, trunk free."""
-    return g[2] <= max_gravity_z and height >= min_height and trunk_contact < 0.5
 
 
 @wp.kernel
