@@ -55,3 +55,9 @@ class CorrelatedNoise:
             raise ValueError(f"saved exploration noise has shape {tuple(eps.shape)}, this run {tuple(self.eps.shape)}; "
                              "resume with the same --num-envs")
         self.eps.copy_(eps.to(self.eps.device))
+
+
+def exploration_noise(num_envs: int, num_actions: int, beta: float, device) -> CorrelatedNoise | None:
+    """The rollout's noise for ``PPOCfg.noise_correlation = beta``: ``CorrelatedNoise`` for beta > 0, None
+    for white noise (``ActorCritic.sample`` then draws it itself)."""
+    return CorrelatedNoise(num_envs, num_actions, beta, device) if beta > 0.0 else None

@@ -17,7 +17,7 @@ import torch
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import REWARD_TERMS, TrainCfg, to_dict, train_cfg_from_dict
-from .exploration import CorrelatedNoise
+from .exploration import exploration_noise
 from .networks import ActorCritic
 from .ppo import PPO
 from .storage import RolloutStorage
@@ -122,8 +122,7 @@ class OnPolicyRunner:
         self.storage = RolloutStorage(env.num_envs, cfg.ppo.num_steps_per_env, env.num_obs * env.history_length,
                                       env.num_critic_obs, env.num_actions, self.device)
         self.stats = EpisodeStats(len(env.terrain.types), self.device)
-        beta = cfg.ppo.noise_correlation
-        self.noise = CorrelatedNoise(env.num_envs, env.num_actions, beta, self.device) if beta > 0.0 else None
+        self.noise = exploration_noise(env.num_envs, env.num_actions, cfg.ppo.noise_correlation, self.device)
         if world_size > 1:
             from .distributed import broadcast_module
 

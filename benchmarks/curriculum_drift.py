@@ -20,7 +20,7 @@ quiet_warp()
 from afr_newton.config import CURRICULUM_PROMOTION  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.evaluate import load_policy  # noqa: E402
-from afr_newton.exploration import CorrelatedNoise  # noqa: E402
+from afr_newton.exploration import exploration_noise  # noqa: E402
 
 
 def drift(ac, train_cfg, rule: str, *, terrain: str, num_envs: int, steps: int, seed: int, device: str) -> dict:
@@ -30,8 +30,7 @@ def drift(ac, train_cfg, rule: str, *, terrain: str, num_envs: int, steps: int, 
                                           curriculum_promotion=rule)
     env = FallRecoveryEnv(env_cfg)
     env.reset()
-    beta = train_cfg.ppo.noise_correlation
-    noise = CorrelatedNoise(num_envs, env.num_actions, beta, env.torch_device) if beta > 0.0 else None
+    noise = exploration_noise(num_envs, env.num_actions, train_cfg.ppo.noise_correlation, env.torch_device)
     _, hist, _ = env.get_observations()
     start = env.info["levels"].float().mean().item()
     out = {"episodes": 0, "successes": 0, "up": 0, "down": 0}

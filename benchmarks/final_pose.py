@@ -29,7 +29,7 @@ quiet_warp()
 
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.evaluate import evaluation_env_cfg, load_policy, run_episodes  # noqa: E402
-from afr_newton.exploration import CorrelatedNoise  # noqa: E402
+from afr_newton.exploration import exploration_noise  # noqa: E402
 
 
 def main() -> None:
@@ -54,7 +54,7 @@ def main() -> None:
     policy, actions = ac.act_inference, "mean actions"
     if args.sample:
         beta = cfg.ppo.noise_correlation
-        noise = CorrelatedNoise(n, env.num_actions, beta, env.torch_device) if beta > 0.0 else None
+        noise = exploration_noise(n, env.num_actions, beta, env.torch_device)
 
         def policy(hist):
             return ac.sample(hist, None if noise is None else noise.step()).actions
