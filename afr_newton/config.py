@@ -422,6 +422,10 @@ class NetworkCfg:
             raise ValueError(f"NetworkCfg.activation {self.activation!r} not one of elu, relu, tanh, silu")
 
 
+#: torch.set_float32_matmul_precision's settings, full float32 first.
+MATMUL_PRECISIONS: tuple[str, ...] = ("highest", "high", "medium")
+
+
 @dataclass
 class PPOCfg:
     """rsl_rl / legged_gym defaults for 4096 robots (issue 4)."""
@@ -450,6 +454,11 @@ class PPOCfg:
     # process only, and when the batch splits into equal mini-batches; else (and on the CPU) the eager
     # loop, which is also the fallback if the driver refuses the capture.
     cuda_graph: bool = True
+    # torch's float32 matmul precision on CUDA (torch.set_float32_matmul_precision, set when the learner
+    # is built): "highest" keeps full float32 matmuls, "high" lets cuBLAS use TF32 tensor cores (10-bit
+    # mantissa products, float32 sums), "medium" bfloat16. Not in the paper; legged_gym and rsl_rl leave
+    # torch's default ("highest"). The CPU is not affected.
+    matmul_precision: str = "highest"
     # Exploration noise of the rollout (afr_newton/exploration.py): 0 draws every step's Gaussian noise
     # afresh (rsl_rl's white noise); beta in (0, 1) correlates consecutive draws of a world,
     # eps_t = beta eps_{t-1} + sqrt(1 - beta^2) xi_t, marginally still N(0, 1) (0.8: a correlation time
@@ -459,6 +468,9 @@ class PPOCfg:
     noise_correlation: float = 0.8
 
     def validate(self) -> None:
+        if self.matmul_precision not in MATMUL_PRECISIONS:
+            raise ValueError(f"PPOCfg.matmul_precision must be one of {', '.join(MATMUL_PRECISIONS)}, "
+                             f"got {self.matmul_precision!r}")
         if not 0.0 <= self.noise_correlation < 1.0:
             raise ValueError(f"PPOCfg.noise_correlation must be in [0, 1) (0: white noise), got {self.noise_correlation}")
         if self.num_steps_per_env < 1 or self.num_mini_batches < 1 or self.num_learning_epochs < 1:
@@ -541,6 +553,7 @@ ADDED_LATER: dict[tuple[type, str], object] = {
     (DomainRandomization, "rigid_body_interval"): 1,
     (PPOCfg, "noise_correlation"): 0.0,
     (TerrainCfg, "curriculum_promotion"): "success",
+    (PPOCfg, "matmul_precision"): "highest",
 }
 
 

@@ -28,6 +28,13 @@ ADAPTIVE_LR_FACTOR: float = 1.5
 #: Added to the mini-batch advantage std before dividing.
 ADVANTAGE_EPS: float = 1.0e-8
 
+def set_matmul_precision(precision: str, device: torch.device | str) -> None:
+    """Apply ``PPOCfg.matmul_precision`` (process-wide in torch) when the learner runs on CUDA; on the
+    CPU nothing changes."""
+    if torch.device(device).type == "cuda":
+        torch.set_float32_matmul_precision(precision)
+
+
 GradientReducer = Callable[[Sequence[nn.Parameter]], None]
 ScalarReducer = Callable[[torch.Tensor], torch.Tensor]
 
@@ -91,6 +98,7 @@ class PPO:
                  generator: torch.Generator | None = None) -> None:
         """``generator`` (on ``device``) drives the mini-batch permutations; None uses torch's default."""
         cfg.validate()
+        set_matmul_precision(cfg.matmul_precision, device)
         self.actor_critic = actor_critic
         self.cfg = cfg
         self.device = torch.device(device)

@@ -4,7 +4,7 @@ A synthetic rollout with the env's dimensions (the ActorCritic defaults: 42-d ob
 265-d critic state, 12 actions) and the default AFR networks and PPOCfg (5 epochs x 4 mini-batches); no
 simulator and no Warp (torch only), so it runs in seconds. Checks that both paths give the same weights, then prints seconds per update and the card.
 
-    python benchmarks/ppo_update.py --num-envs 4096 8192
+    python benchmarks/ppo_update.py --num-envs 4096 8192 --matmul-precision highest high
     python benchmarks/ppo_update.py --device cpu --num-envs 256 --repeats 2
 """
 
@@ -17,7 +17,7 @@ import time
 
 import torch
 
-from afr_newton.config import DomainRandomization, NetworkCfg, PPOCfg
+from afr_newton.config import MATMUL_PRECISIONS, DomainRandomization, NetworkCfg, PPOCfg
 from afr_newton.networks import ActorCritic
 from afr_newton.ppo import PPO
 from afr_newton.storage import RolloutStorage
@@ -51,16 +51,16 @@ def sync(device: str) -> None:
         torch.cuda.synchronize(device)
 
 
-def bench(n: int, device: str, repeats: int) -> dict:
+def bench(n: int, device: str, repeats: int, precision: str) -> dict:
     dr = DomainRandomization()
     low = [dr.trunk_mass.low + dr.payload.low, dr.hip_mass.low, dr.thigh_mass.low, dr.calf_mass.low]
     high = [dr.trunk_mass.high + dr.payload.high, dr.hip_mass.high, dr.thigh_mass.high, dr.calf_mass.high]
     torch.manual_seed(0)
     ac = ActorCritic(NetworkCfg(), mass_low=low, mass_high=high).to(device)
-    cfg = PPOCfg()
+    cfg = PPOCfg(matmul_precision=precision)
     storage = synthetic_rollout(ac, n, cfg.num_steps_per_env, device)
     last_critic = torch.randn(n, ac.critic_dim, device=device)
-    out = {"num_envs": n, "batch": storage.batch_size}
+    out = {"num_envs": n, "batch": storage.batch_size, "precision": precision}
     learners = {}
     for name, graph in (("eager", False), ("graph", True)):
         learner = PPO(copy.deepcopy(ac), dataclasses.replace(cfg, cuda_graph=graph), device,
@@ -86,13 +86,16 @@ def main() -> None:
     p.add_argument("--num-envs", type=int, nargs="+", default=[4096, 8192])
     p.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--matmul-precision", nargs="+", default=["highest", "high"], choices=MATMUL_PRECISIONS,
+                   help="PPOCfg.matmul_precision values to time (CUDA only; the CPU ignores them)")
     args = p.parse_args()
-    rows = [bench(n, args.device, args.repeats) for n in args.num_envs]
+    rows = [bench(n, args.device, args.repeats, m) for m in args.matmul_precision for n in args.num_envs]
     print(f"card: {card_name(args.device)}")
-    print("| worlds | samples per update | eager s/update | CUDA graph s/update | graph recorded | max weight difference |")
-    print("|---|---|---|---|---|---|")
+    print("| matmul precision | worlds | samples per update | eager s/update | CUDA graph s/update | graph recorded | "
+          "max weight difference |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['num_envs']} | {r['batch']:,} | {r['eager_s']:.4f} | {r['graph_s']:.4f} | {r['graph_recorded']} | "
+        print(f"| {r['precision']} | {r['num_envs']} | {r['batch']:,} | {r['eager_s']:.4f} | {r['graph_s']:.4f} | {r['graph_recorded']} | "
               f"{r['max_weight_difference']:.1e} |")
 
 

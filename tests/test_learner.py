@@ -12,7 +12,7 @@ import torch
 
 from afr_newton.config import NetworkCfg, PPOCfg
 from afr_newton.networks import ActorCritic, EmpiricalNormalizer
-from afr_newton.ppo import PPO, adapt_learning_rate, gaussian_kl, ppo_losses
+from afr_newton.ppo import PPO, adapt_learning_rate, gaussian_kl, ppo_losses, set_matmul_precision
 from afr_newton.storage import RolloutStorage
 
 NUM_OBS, HISTORY, NUM_ETA, NUM_HEIGHT, NUM_ACTIONS = 42, 5, 36, 187, 12
@@ -528,8 +528,12 @@ def test_a_config_saved_before_later_fields_existed_loads_with_their_old_behavio
     assert loaded.env.randomization.rigid_body_interval == 24 and loaded.ppo.noise_correlation == 0.8
     del data["env"]["randomization"]["rigid_body_interval"]
     del data["ppo"]["noise_correlation"]
+    data["ppo"]["matmul_precision"] = "high"
+    assert train_cfg_from_dict(data).ppo.matmul_precision == "high"
+    del data["ppo"]["matmul_precision"]
     loaded = train_cfg_from_dict(data)
     assert loaded.env.randomization.rigid_body_interval == 1 and loaded.ppo.noise_correlation == 0.0
+    assert loaded.ppo.matmul_precision == "highest"  # full float32, as before the field existed
 
 
 def test_set_overrides_parse_each_field_type_and_name_what_exists():
@@ -610,3 +614,17 @@ def test_sample_with_given_noise_is_mean_plus_std_times_noise():
         ac.sample(obs_history, noise[:, :3])
     with pytest.raises(ValueError, match="noise_correlation"):
         PPOCfg(noise_correlation=1.0).validate()
+
+
+def test_matmul_precision_is_applied_on_cuda_only_and_checked():
+    before = torch.get_float32_matmul_precision()
+    try:
+        torch.set_float32_matmul_precision("highest")
+        set_matmul_precision("high", "cpu")
+        assert torch.get_float32_matmul_precision() == "highest"
+        set_matmul_precision("high", "cuda:0")  # only a process-wide flag: no GPU needed to set it
+        assert torch.get_float32_matmul_precision() == "high"
+    finally:
+        torch.set_float32_matmul_precision(before)
+    with pytest.raises(ValueError, match="matmul_precision"):
+        PPOCfg(matmul_precision="tf32").validate()
