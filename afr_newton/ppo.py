@@ -28,6 +28,7 @@ ADAPTIVE_LR_FACTOR: float = 1.5
 #: Added to the mini-batch advantage std before dividing.
 ADVANTAGE_EPS: float = 1.0e-8
 
+
 def set_matmul_precision(precision: str, device: torch.device | str) -> None:
     """Apply ``PPOCfg.matmul_precision`` (process-wide in torch) when the learner runs on CUDA; on the
     CPU nothing changes."""
