@@ -2,7 +2,8 @@
 
 A synthetic rollout with the env's dimensions (the ActorCritic defaults: 42-d observations x 5 frames,
 265-d critic state, 12 actions) and the default AFR networks and PPOCfg (5 epochs x 4 mini-batches); no
-simulator and no Warp (torch only), so it runs in seconds. Checks that both paths give the same weights, then prints seconds per update and the card.
+simulator and no Warp (torch only), so it runs in seconds. Checks that both paths give the same weights, then
+prints seconds per update and the card.
 
     python benchmarks/ppo_update.py --num-envs 4096 8192 --matmul-precision highest high
     python benchmarks/ppo_update.py --device cpu --num-envs 256 --repeats 2
@@ -95,7 +96,8 @@ def main() -> None:
           "max weight difference |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['precision']} | {r['num_envs']} | {r['batch']:,} | {r['eager_s']:.4f} | {r['graph_s']:.4f} | {r['graph_recorded']} | "
+        print(f"| {r['precision']} | {r['num_envs']} | {r['batch']:,} | {r['eager_s']:.4f} | {r['graph_s']:.4f} | "
+              f"{r['graph_recorded']} | "
               f"{r['max_weight_difference']:.1e} |")
 
 

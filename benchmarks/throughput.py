@@ -220,7 +220,8 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
         "train_env_steps_per_s": train_steps / train_s,
         "collection_s_per_iter": sum(r["collection_s"] for r in last) / train_iters,
         "learning_s_per_iter": sum(r["learning_s"] for r in last) / train_iters,
-        "mem_env_gb": mem_env, "mem_in_use_gb": used_memory_gb(device), "mem_allocated_peak_gb": allocated_peak_gb(device),
+        "mem_env_gb": mem_env, "mem_in_use_gb": used_memory_gb(device),
+        "mem_allocated_peak_gb": allocated_peak_gb(device),
         "contact_overflow_substeps": health["contact_overflow_substeps"],
         "solver_overflow": health["solver_overflow_world_substeps"],
         "nonfinite_worlds": health["nonfinite_worlds"],
@@ -240,7 +241,8 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
 
 
 def table(rows: list[dict], card: str) -> str:
-    head = ("terrain", "collision", "worlds", "collide every / solver it. / rigid interval", "(a) physics env-steps/s", "substeps/s", "(b) env steps/s",
+    head = ("terrain", "collision", "worlds", "collide every / solver it. / rigid interval", "(a) physics env-steps/s",
+            "substeps/s", "(b) env steps/s",
             "(c) train steps/s", "rollout + update s/iter", "update (graph, matmul)", "b/a", "c/a", "mem in use GB",
             "overflow")
     lines = [f"card: {card}", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -250,7 +252,8 @@ def table(rows: list[dict], card: str) -> str:
             continue
         lines.append(
             f"| {r['terrain']} | {r['collision']} | {r['num_envs']} | {r['collision_interval']} / "
-            f"{r['solver_iterations']},{r['ls_iterations']} / {r['rigid_body_interval']} | {r['physics_env_steps_per_s']:,.0f} | "
+            f"{r['solver_iterations']},{r['ls_iterations']} / {r['rigid_body_interval']} | "
+            f"{r['physics_env_steps_per_s']:,.0f} | "
             f"{r['physics_substeps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['train_env_steps_per_s']:,.0f} | "
             f"{r['collection_s_per_iter']:.3f} + {r['learning_s_per_iter']:.3f} | "
             f"{'graph' if r['update_graph_recorded'] else 'eager'}, {r['matmul_precision']} | "
