@@ -97,8 +97,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['precision']} | {r['num_envs']} | {r['batch']:,} | {r['eager_s']:.4f} | {r['graph_s']:.4f} | "
-              f"{r['graph_recorded']} | "
-              f"{r['max_weight_difference']:.1e} |")
+              f"{r['graph_recorded']} | {r['max_weight_difference']:.1e} |")
 
 
 if __name__ == "__main__":

@@ -242,9 +242,8 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
 
 def table(rows: list[dict], card: str) -> str:
     head = ("terrain", "collision", "worlds", "collide every / solver it. / rigid interval", "(a) physics env-steps/s",
-            "substeps/s", "(b) env steps/s",
-            "(c) train steps/s", "rollout + update s/iter", "update (graph, matmul)", "b/a", "c/a", "mem in use GB",
-            "overflow")
+            "substeps/s", "(b) env steps/s", "(c) train steps/s", "rollout + update s/iter", "update (graph, matmul)",
+            "b/a", "c/a", "mem in use GB", "overflow")
     lines = [f"card: {card}", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         if "error" in r:
@@ -253,8 +252,7 @@ def table(rows: list[dict], card: str) -> str:
         lines.append(
             f"| {r['terrain']} | {r['collision']} | {r['num_envs']} | {r['collision_interval']} / "
             f"{r['solver_iterations']},{r['ls_iterations']} / {r['rigid_body_interval']} | "
-            f"{r['physics_env_steps_per_s']:,.0f} | "
-            f"{r['physics_substeps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['train_env_steps_per_s']:,.0f} | "
+            f"{r['physics_env_steps_per_s']:,.0f} | {r['physics_substeps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['train_env_steps_per_s']:,.0f} | "
             f"{r['collection_s_per_iter']:.3f} + {r['learning_s_per_iter']:.3f} | "
             f"{'graph' if r['update_graph_recorded'] else 'eager'}, {r['matmul_precision']} | "
             f"{r['b_over_a']:.2f} | {r['c_over_a']:.2f} | {r['mem_in_use_gb']:.1f} | "

@@ -388,8 +388,8 @@ def test_promotion_kernel_matches_a_numpy_reference():
     for promote_standing in (0, 1):
         out = wp.zeros(n, dtype=int, device=DEV)
         wp.launch(terminations.promotion_kernel, dim=n,
-                  inputs=[wp.array(success, dtype=int, device=DEV), wp.array(time_out, dtype=int, device=DEV), wpa(g, wp.vec3), wpa(height), wpa(trunk),
-                          promote_standing, max_gz, min_h, out], device=DEV)
+                  inputs=[wp.array(success, dtype=int, device=DEV), wp.array(time_out, dtype=int, device=DEV),
+                          wpa(g, wp.vec3), wpa(height), wpa(trunk), promote_standing, max_gz, min_h, out], device=DEV)
         ref = (success == 1) | (bool(promote_standing) & (time_out == 1) & standing)
         np.testing.assert_array_equal(out.numpy().astype(bool), ref)
     assert ((time_out == 1) & standing).sum() > 20 and ((time_out == 1) & ~standing).sum() > 20
