@@ -57,7 +57,28 @@ class CorrelatedNoise:
         self.eps.copy_(eps.to(self.eps.device))
 
 
-def exploration_noise(num_envs: int, num_actions: int, beta: float, device) -> CorrelatedNoise | None:
-    """The rollout's noise for ``PPOCfg.noise_correlation = beta``: ``CorrelatedNoise`` for beta > 0, None
-    for white noise (``ActorCritic.sample`` then draws it itself)."""
-    return CorrelatedNoise(num_envs, num_actions, beta, device) if beta > 0.0 else None
+class WhiteNoise:
+    """beta = 0: independent draws, no state. ``step()`` gives None, so ``ActorCritic.sample`` draws eps_t
+    itself (``Normal.rsample``, on torch's RNG stream, as rsl_rl does); ``restart`` has nothing to restart
+    and a checkpoint holds no entry for it (``state_dict()`` is None)."""
+
+    beta = 0.0
+
+    def step(self) -> None:
+        return None
+
+    def restart(self, dones: torch.Tensor) -> None:
+        pass
+
+    def state_dict(self) -> None:
+        return None
+
+    def load_state_dict(self, data: dict) -> None:
+        pass
+
+
+def exploration_noise(num_envs: int, num_actions: int, beta: float, device) -> CorrelatedNoise | WhiteNoise:
+    """The rollout's noise for ``PPOCfg.noise_correlation = beta``: ``CorrelatedNoise`` for beta > 0,
+    ``WhiteNoise`` for 0. Callers pass ``noise.step()`` to ``ActorCritic.sample`` and ``noise.restart(dones)``
+    after every env step, whichever it is."""
+    return CorrelatedNoise(num_envs, num_actions, beta, device) if beta > 0.0 else WhiteNoise()

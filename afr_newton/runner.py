@@ -139,7 +139,7 @@ class OnPolicyRunner:
         _, hist, critic = env.get_observations()
         with torch.no_grad():
             for _ in range(self.cfg.ppo.num_steps_per_env):
-                sample = ac.sample(hist, None if self.noise is None else self.noise.step())
+                sample = ac.sample(hist, self.noise.step())
                 values = ac.evaluate(critic)
                 obs_hist_in, critic_in = hist.clone(), critic.clone()
                 _, critic_next, rewards, dones, info = env.step(sample.actions)
@@ -152,8 +152,7 @@ class OnPolicyRunner:
                        values=values, log_probs=sample.log_prob, mu=sample.mean, sigma=sample.std,
                        bootstrap=bootstrap, bootstrap_values=bootstrap_values)
                 self.stats.add_step(rewards, dones, info, upright_gz)
-                if self.noise is not None:
-                    self.noise.restart(dones)
+                self.noise.restart(dones)
                 critic = critic_next
             self.alg.compute_returns(st, critic)
 
@@ -243,7 +242,7 @@ class OnPolicyRunner:
         }
         if self.device.type == "cuda":
             rng["cuda"] = torch.cuda.get_rng_state(self.device)
-        return {
+        state = {
             "config": to_dict(self.cfg),
             "iteration": self.iteration,
             "total_steps": self.total_steps,
@@ -251,8 +250,11 @@ class OnPolicyRunner:
             "ppo": self.alg.state_dict(),
             "env": self.env.state_dict(),
             "rng": rng,
-            **({"exploration_noise": self.noise.state_dict()} if self.noise is not None else {}),
         }
+        noise = self.noise.state_dict()  # None for white noise: nothing to resume
+        if noise is not None:
+            state["exploration_noise"] = noise
+        return state
 
     def save(self, path: str | Path) -> Path | None:
         """Write a checkpoint (atomically). With several ranks this is collective: every rank's env
@@ -287,7 +289,7 @@ class OnPolicyRunner:
                 self.env.load_state_dict(shards[self.rank])
             else:
                 self.env.load_state_dict(data["env"])
-        if self.noise is not None and load_env and self.world_size == 1 and "exploration_noise" in data:
+        if load_env and self.world_size == 1 and "exploration_noise" in data:
             # (several ranks: rank 0's noise is the one saved, so every rank starts afresh, stationary)
             self.noise.load_state_dict(data["exploration_noise"])
         rng = data["rng"]

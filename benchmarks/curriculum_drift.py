@@ -37,11 +37,10 @@ def drift(ac, train_cfg, rule: str, *, terrain: str, num_envs: int, steps: int, 
     with torch.no_grad():
         for _ in range(steps):
             before = env.info["levels"].clone()
-            sample = ac.sample(hist, None if noise is None else noise.step())
+            sample = ac.sample(hist, noise.step())
             _, _, _, done, info = env.step(sample.actions)
             hist = info["obs_history"]
-            if noise is not None:
-                noise.restart(done)
+            noise.restart(done)
             after = info["levels"]
             out["episodes"] += int(done.sum())
             out["successes"] += int((done & info["successes"]).sum())

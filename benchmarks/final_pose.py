@@ -57,7 +57,7 @@ def main() -> None:
         noise = exploration_noise(n, env.num_actions, beta, env.torch_device)
 
         def policy(hist):
-            return ac.sample(hist, None if noise is None else noise.step()).actions
+            return ac.sample(hist, noise.step()).actions
 
         actions = f"sampled actions (noise correlation {beta})"
     print(f"{args.checkpoint}: {env.cfg.robot}, terrains {', '.join(env.terrain.types)}, {n} worlds, supine starts, "

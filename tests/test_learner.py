@@ -600,6 +600,22 @@ def test_correlated_noise_matches_the_ar1_recursion_and_its_statistics():
         noise.load_state_dict({"eps": torch.zeros(3, a)})
 
 
+def test_exploration_noise_gives_white_noise_for_beta_zero_with_the_same_interface():
+    from afr_newton.exploration import CorrelatedNoise, WhiteNoise, exploration_noise
+
+    white = exploration_noise(5, 3, 0.0, "cpu")
+    assert isinstance(white, WhiteNoise)
+    torch.manual_seed(0)
+    before = torch.get_rng_state()
+    # no draw of its own: ActorCritic.sample draws eps itself, on torch's stream; nothing to restart or save
+    assert white.step() is None
+    white.restart(torch.ones(5, dtype=torch.bool))
+    assert white.state_dict() is None
+    torch.testing.assert_close(torch.get_rng_state(), before, rtol=0, atol=0)
+    correlated = exploration_noise(5, 3, 0.5, "cpu")
+    assert isinstance(correlated, CorrelatedNoise) and correlated.step().shape == (5, 3)
+
+
 def test_sample_with_given_noise_is_mean_plus_std_times_noise():
     torch.manual_seed(0)
     ac = make_ac("afr")
