@@ -62,8 +62,6 @@ class WhiteNoise:
     itself (``Normal.rsample``, on torch's RNG stream, as rsl_rl does); ``restart`` has nothing to restart
     and a checkpoint holds no entry for it (``state_dict()`` is None)."""
 
-    beta = 0.0
-
     def step(self) -> None:
         return None
 
