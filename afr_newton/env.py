@@ -561,6 +561,12 @@ class FallRecoveryEnv:
     def step(self, actions: torch.Tensor):
         """Advance one policy step (``decimation`` physics substeps). Returns
         (obs (N, 42), critic_state (N, 265), rewards (N,), dones (N,) bool, info)."""
+        self.advance(actions)
+        return self.step_outputs()
+
+    def advance(self, actions: torch.Tensor) -> None:
+        """``step`` without building its outputs (read them with ``step_outputs``): the rollout calls this
+        between its two recorded torch halves."""
         self._check_actions(actions)
         with wp.ScopedDevice(self.device):
             if self.torch_device.type == "cuda":
@@ -580,6 +586,11 @@ class FallRecoveryEnv:
             self._steps_taken += 1
             if self.torch_device.type == "cuda":
                 torch_stream.wait_stream(wp.get_stream())
+
+    def step_outputs(self):
+        """``step``'s return value for the last step, read from the env's fixed buffers: the tensors are views
+        (the next step overwrites them) plus a few element-wise torch ops, so this can be recorded in a CUDA
+        graph."""
         info = dict(self.info)
         info["time_outs"] = (self.done_t != 0) & ((self.time_out_t != 0) | (self.success_t != 0))
         info["successes"] = self.success_t != 0
@@ -689,8 +700,9 @@ class FallRecoveryEnv:
 
     def state_dict(self) -> dict:
         """Everything that evolves: physics state, solver warm start, randomized model, episode and
-        curriculum buffers (as CPU tensors, weights-only safe)."""
-        t = lambda a: torch.from_numpy(np.ascontiguousarray(a.numpy()))  # noqa: E731
+        curriculum buffers (as CPU tensors, weights-only safe). The tensors are copies: on the CPU a Warp
+        array's ``numpy()`` is a view of the live buffer, which the next step would overwrite."""
+        t = lambda a: torch.from_numpy(np.array(a.numpy(), copy=True))  # noqa: E731
         out = {f"env/{k}": t(getattr(self, k)) for k in self._STATE_ARRAYS}
         out.update({f"model/{k}": t(getattr(self.scene.model, k)) for k in self._MODEL_ARRAYS})
         for k in ("joint_q", "joint_qd", "body_q", "body_qd"):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from pathlib import Path
 
 import torch
@@ -123,6 +124,10 @@ class OnPolicyRunner:
                                       env.num_critic_obs, env.num_actions, self.device)
         self.stats = EpisodeStats(len(env.terrain.types), self.device)
         self.noise = exploration_noise(env.num_envs, env.num_actions, cfg.ppo.noise_correlation, self.device)
+        self._actions = torch.zeros(env.num_envs, env.num_actions, device=self.device)  # a_t, fixed buffer
+        self._slot = torch.zeros(1, dtype=torch.long, device=self.device)  # the storage step being written
+        self._step_graphs: list | None = None  # the recorded _act and _record (CUDA)
+        self._rollout_graph_failed = False
         if world_size > 1:
             from .distributed import broadcast_module
 
@@ -134,27 +139,79 @@ class OnPolicyRunner:
 
     # ----------------------------------------------------------------------------------------------
     def rollout(self) -> None:
-        env, ac, st = self.env, self.ac, self.storage
-        upright_gz = self.cfg.env.success.upright_gravity_z
-        _, hist, critic = env.get_observations()
+        """``num_steps_per_env`` steps into the storage, then their returns. Each step is ``_act`` (sample
+        the actions, store their inputs), ``env.advance`` and ``_record`` (store the outcome, bootstrap
+        values, episode statistics, noise restarts): both halves read and write only fixed buffers, the
+        storage slot included (a device index), so on CUDA (``PPOCfg.rollout_cuda_graph``) each is recorded
+        once as a CUDA graph and replayed. On the CPU, and when the capture fails, they run eagerly."""
+        env, st = self.env, self.storage
+        self._slot.zero_()
         with torch.no_grad():
             for _ in range(self.cfg.ppo.num_steps_per_env):
-                sample = ac.sample(hist, self.noise.step())
-                values = ac.evaluate(critic)
-                obs_hist_in, critic_in = hist.clone(), critic.clone()
-                _, critic_next, rewards, dones, info = env.step(sample.actions)
-                hist = info["obs_history"]
-                # time-outs and successes bootstrap from the terminal state; a world reset for non-finite
-                # physics bootstraps from its last good state instead of being taught a false terminal
-                bootstrap = (info["time_outs"] | info["nonfinite"]).to(torch.float32)
-                bootstrap_values = torch.where(info["time_outs"], ac.evaluate(info["terminal_critic_state"]), values)
-                st.add(obs=obs_hist_in, critic=critic_in, actions=sample.actions, rewards=rewards, dones=dones,
-                       values=values, log_probs=sample.log_prob, mu=sample.mean, sigma=sample.std,
-                       bootstrap=bootstrap, bootstrap_values=bootstrap_values)
-                self.stats.add_step(rewards, dones, info, upright_gz)
-                self.noise.restart(dones)
-                critic = critic_next
-            self.alg.compute_returns(st, critic)
+                st.advance()
+                if self._step_graphs is None and self._rollout_graph_eligible():
+                    self._step_and_record_graphs()
+                elif self._step_graphs is not None:
+                    self._step_graphs[0].replay()
+                    env.advance(self._actions)
+                    self._step_graphs[1].replay()
+                else:
+                    self._act()
+                    env.advance(self._actions)
+                    self._record()
+            self.alg.compute_returns(st, env.get_observations()[2])
+
+    def _act(self) -> None:
+        """Sample a_t from the current observation history; store it with o_t, s_t, V(s_t) and the policy."""
+        _, hist, critic = self.env.get_observations()
+        sample = self.ac.sample(hist, self.noise.step())
+        self._actions.copy_(sample.actions)
+        self.storage.write(self._slot, obs=hist, critic=critic, actions=sample.actions,
+                           values=self.ac.evaluate(critic), log_probs=sample.log_prob, mu=sample.mean,
+                           sigma=sample.std)
+
+    def _record(self) -> None:
+        """Store the outcome of ``env.advance`` and move the storage slot on."""
+        _, _, rewards, dones, info = self.env.step_outputs()
+        # time-outs and successes bootstrap from the terminal state; a world reset for non-finite
+        # physics bootstraps from its last good state instead of being taught a false terminal
+        values = self.storage.values.index_select(0, self._slot).reshape(-1)
+        bootstrap_values = torch.where(info["time_outs"], self.ac.evaluate(info["terminal_critic_state"]), values)
+        self.storage.write(self._slot, rewards=rewards, dones=dones,
+                           bootstrap=info["time_outs"] | info["nonfinite"], bootstrap_values=bootstrap_values)
+        self.stats.add_step(rewards, dones, info, self.cfg.env.success.upright_gravity_z)
+        self.noise.restart(dones)
+        self._slot += 1
+
+    def _rollout_graph_eligible(self) -> bool:
+        return self.cfg.ppo.rollout_cuda_graph and self.device.type == "cuda" and not self._rollout_graph_failed
+
+    def _step_and_record_graphs(self) -> None:
+        """Take this step for real on a side stream (lazy initialisations, and the env's own graph capture,
+        happen there, as torch's capture requires), then record ``_act`` and ``_record`` on that stream:
+        recording launches nothing, so the rollout goes on from where this step left it."""
+        current = torch.cuda.current_stream(self.device)
+        side = torch.cuda.Stream(self.device)
+        side.wait_stream(current)
+        with torch.cuda.stream(side):
+            self._act()
+            self.env.advance(self._actions)
+            self._record()
+        current.wait_stream(side)
+        try:
+            pool = torch.cuda.graph_pool_handle()  # replayed in recording order, so one pool serves both
+            graphs = []
+            for half in (self._act, self._record):
+                graph = torch.cuda.CUDAGraph()
+                with torch.cuda.graph(graph, pool=pool, stream=side):
+                    half()
+                graphs.append(graph)
+        except RuntimeError as exc:  # a capture the driver refuses: keep collecting, eagerly
+            self._rollout_graph_failed = True
+            warnings.warn(f"CUDA graph capture of the rollout step failed ({exc}); stepping eagerly", stacklevel=2)
+            return
+        current.wait_stream(side)
+        self._step_graphs = graphs
 
     def learn(self, iterations: int, *, logger=None, checkpoint_every: int | None = None,
               on_iteration=None, stop=None) -> list[dict]:

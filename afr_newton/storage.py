@@ -35,6 +35,9 @@ class RolloutStorage:
     Fields: obs, critic, actions, rewards, dones, bootstrap, bootstrap_values, values, log_probs, mu, sigma,
     returns, advantages. Nothing is allocated per step; ``add`` copies into the preallocated slot."""
 
+    FIELDS: tuple[str, ...] = ("obs", "critic", "actions", "rewards", "dones", "bootstrap", "bootstrap_values",
+                               "values", "log_probs", "mu", "sigma", "returns", "advantages")
+
     def __init__(self, num_envs: int, num_steps: int, obs_dim: int, critic_dim: int, action_dim: int,
                  device: torch.device | str = "cpu") -> None:
         if min(num_envs, num_steps, obs_dim, critic_dim, action_dim) < 1:
@@ -84,24 +87,32 @@ class RolloutStorage:
         the episode ended by time-out or success (None: no bootstrapping at this step).
         ``bootstrap_values`` (N,) is V of the terminal state; None uses the step's own ``values`` (the
         approximation when the env cannot give the terminal state)."""
+        t = self.advance()
+        self.write(t, obs=obs, critic=critic, actions=actions, rewards=rewards, dones=dones, values=values,
+                   log_probs=log_probs, mu=mu, sigma=sigma,
+                   bootstrap=torch.zeros_like(values) if bootstrap is None else bootstrap,
+                   bootstrap_values=values if bootstrap_values is None else bootstrap_values)
+
+    def advance(self) -> int:
+        """Claim the next step's slot (its index) without writing it; ``write`` then fills its fields."""
         if self.step >= self.num_steps:
             raise RuntimeError("RolloutStorage is full; call compute_returns, then clear() before adding")
-        t, n = self.step, self.num_envs
-        self.obs[t].copy_(obs)
-        self.critic[t].copy_(critic)
-        self.actions[t].copy_(actions)
-        self.rewards[t].copy_(rewards.reshape(n))
-        self.dones[t].copy_(dones.reshape(n))
-        self.values[t].copy_(values.reshape(n))
-        self.log_probs[t].copy_(log_probs.reshape(n))
-        self.mu[t].copy_(mu)
-        self.sigma[t].copy_(sigma)
-        if bootstrap is None:
-            self.bootstrap[t].zero_()
-        else:
-            self.bootstrap[t].copy_(bootstrap.reshape(n))
-        self.bootstrap_values[t].copy_((values if bootstrap_values is None else bootstrap_values).reshape(n))
         self.step += 1
+        return self.step - 1
+
+    @torch.no_grad()
+    def write(self, slot: int | torch.Tensor, **fields: torch.Tensor) -> None:
+        """Copy every env's ``fields`` (names of the buffers above, each (N, ...) or (N,)) into step ``slot``.
+        ``slot`` is an int or a one-element int64 tensor on the storage's device: read on the device, so a
+        CUDA graph that writes step after step records it once."""
+        for name, value in fields.items():
+            if name not in self.FIELDS:
+                raise KeyError(f"RolloutStorage has no field {name!r}; fields: {', '.join(self.FIELDS)}")
+            buf = getattr(self, name)
+            if isinstance(slot, torch.Tensor):
+                buf.index_copy_(0, slot, value.reshape(1, *buf.shape[1:]).to(buf.dtype))
+            else:
+                buf[slot].copy_(value.reshape(buf.shape[1:]))
 
     @torch.no_grad()
     def compute_returns(self, last_values: torch.Tensor, gamma: float, lam: float) -> None:

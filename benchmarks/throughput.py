@@ -231,6 +231,7 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
         "solver_iterations": cfg.env.solver.iterations, "ls_iterations": cfg.env.solver.ls_iterations,
         "solver_iteration_limit_world_substeps": health["solver_iteration_limit_world_substeps"],
         "update_graph_recorded": runner.alg._graph is not None, "matmul_precision": cfg.ppo.matmul_precision,
+        "rollout_graph_recorded": runner._step_graphs is not None,
         "overrides": list(overrides),
     }
     if stages is not None:
@@ -240,9 +241,13 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
     return out
 
 
+def graph_word(recorded: bool | None) -> str:
+    return {True: "graph", False: "eager", None: "?"}[recorded]
+
+
 def table(rows: list[dict], card: str) -> str:
     head = ("terrain", "collision", "worlds", "collide every / solver it. / rigid interval", "(a) physics env-steps/s",
-            "substeps/s", "(b) env steps/s", "(c) train steps/s", "rollout + update s/iter", "update (graph, matmul)",
+            "substeps/s", "(b) env steps/s", "(c) train steps/s", "rollout + update s/iter", "rollout / update, matmul",
             "b/a", "c/a", "mem in use GB", "overflow")
     lines = [f"card: {card}", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -254,7 +259,8 @@ def table(rows: list[dict], card: str) -> str:
             f"{r['solver_iterations']},{r['ls_iterations']} / {r['rigid_body_interval']} | "
             f"{r['physics_env_steps_per_s']:,.0f} | {r['physics_substeps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['train_env_steps_per_s']:,.0f} | "
             f"{r['collection_s_per_iter']:.3f} + {r['learning_s_per_iter']:.3f} | "
-            f"{'graph' if r['update_graph_recorded'] else 'eager'}, {r['matmul_precision']} | "
+            f"{graph_word(r.get('rollout_graph_recorded'))} / {graph_word(r['update_graph_recorded'])}, "
+            f"{r['matmul_precision']} | "
             f"{r['b_over_a']:.2f} | {r['c_over_a']:.2f} | {r['mem_in_use_gb']:.1f} | "
             f"{r['contact_overflow_substeps']}/{r['solver_overflow']} |"
         )

@@ -321,6 +321,26 @@ def _trajectory(seed, *, episode_length=350, gate_resets=True):
     return env.joint_q().copy()
 
 
+def test_state_dict_is_a_snapshot_that_restores_the_step(dr_env):
+    """env.state_dict() holds copies (on the CPU a Warp array's numpy() is a view of the live buffer):
+    stepping on leaves it as it was, and loading it back repeats the same step exactly."""
+    env = dr_env
+    env.reset()
+    actions = torch.randn(env.num_envs, 12, generator=torch.Generator().manual_seed(5))
+    env.step(actions)
+    saved = env.state_dict()
+    frozen = {k: v.clone() for k, v in saved.items()}
+    _, critic, reward, _, _ = env.step(actions)
+    first = critic.clone(), reward.clone(), env.history_t.clone()
+    for k, v in saved.items():
+        torch.testing.assert_close(v, frozen[k], rtol=0, atol=0, msg=k)
+    env.load_state_dict(saved)
+    _, critic, reward, _, _ = env.step(actions)
+    for a, b in zip(first, (critic, reward, env.history_t), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    env.reset()
+
+
 def test_same_seed_same_trajectory_different_seed_different():
     a, b, c = _trajectory(1), _trajectory(1), _trajectory(2)
     np.testing.assert_array_equal(a, b)

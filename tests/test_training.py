@@ -167,6 +167,49 @@ def test_rollout_noise_has_the_configured_step_to_step_correlation(beta, small_e
         torch.testing.assert_close(other.noise.eps, runner.noise.eps, rtol=0, atol=0)
 
 
+def test_rollout_stores_what_a_plain_step_loop_stores(small_env):
+    """The runner's rollout (its two halves around env.advance, writing through a device-side slot index,
+    the code that is recorded as CUDA graphs on the GPU) against a plain loop over env.step and
+    RolloutStorage.add from the same env state, noise and RNG: every stored field, the returns and the
+    episode statistics are bit-identical."""
+    cfg = small_train_cfg(steps=24)
+    runner = OnPolicyRunner(small_env, cfg)
+    runner.rollout()  # a first rollout, so that the second starts mid-episode
+    runner.storage.clear()
+    small_env.info["episode_step"][:4] = small_env.max_episode_length - 5  # and half the worlds time out in it
+    start = (small_env.state_dict(), runner.noise.state_dict(), torch.get_rng_state())
+    runner.stats.clear()
+    runner.rollout()
+    got = {k: getattr(runner.storage, k).clone() for k in runner.storage.FIELDS}
+    got_stats = runner.stats.buf.clone()
+
+    small_env.load_state_dict(start[0])
+    runner.noise.load_state_dict(start[1])
+    torch.set_rng_state(start[2])
+    st, ac, stats = runner.storage, runner.ac, EpisodeStats(len(small_env.terrain.types), "cpu")
+    st.clear()
+    _, hist, critic = small_env.get_observations()
+    with torch.no_grad():
+        for _ in range(cfg.ppo.num_steps_per_env):
+            sample = ac.sample(hist, runner.noise.step())
+            values = ac.evaluate(critic)
+            obs_in, critic_in = hist.clone(), critic.clone()
+            _, critic, rewards, dones, info = small_env.step(sample.actions)
+            hist = info["obs_history"]
+            st.add(obs=obs_in, critic=critic_in, actions=sample.actions, rewards=rewards, dones=dones,
+                   values=values, log_probs=sample.log_prob, mu=sample.mean, sigma=sample.std,
+                   bootstrap=info["time_outs"] | info["nonfinite"],
+                   bootstrap_values=torch.where(info["time_outs"], ac.evaluate(info["terminal_critic_state"]), values))
+            stats.add_step(rewards, dones, info, cfg.env.success.upright_gravity_z)
+            runner.noise.restart(dones)
+        runner.alg.compute_returns(st, critic)
+    assert st.dones.sum() > 0  # some episodes ended inside the rollout
+    for k, v in got.items():
+        torch.testing.assert_close(v, getattr(st, k), rtol=0, atol=0, msg=k)
+    torch.testing.assert_close(got_stats, stats.buf, rtol=0, atol=0)
+    runner.storage.clear()
+
+
 @pytest.mark.parametrize("variant", ["afr", "afr_raw", "ppo"])
 def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
     ort = pytest.importorskip("onnxruntime")
