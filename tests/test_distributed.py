@@ -62,6 +62,10 @@ def _worker(rank: int, port: int, out_dir: str) -> None:
     try:
         result = train(batch(rank), N, hooks(DistInfo(rank=rank, world_size=2)))
         torch.save(result, os.path.join(out_dir, f"rank{rank}.pt"))
+        # Both ranks past their last collective before either closes its sockets: tearing the group down
+        # while the peer's last message is in flight aborted a rank once on the CI machine (SIGABRT,
+        # "terminate called without an active exception").
+        dist.barrier()
     finally:
         dist.destroy_process_group()
 
