@@ -278,7 +278,8 @@ class PPO:
         self._restore(saved)
         graph = torch.cuda.CUDAGraph()
         self.optimizer.zero_grad(set_to_none=True)  # the graph's backward then writes fresh gradients
-        with torch.cuda.graph(graph):
+        # the outer context puts the current stream back even when a refused capture's exit raises
+        with torch.cuda.stream(torch.cuda.current_stream(self.device)), torch.cuda.graph(graph):
             step()
         self._graph = graph
         self._static["replay"] = graph.replay

@@ -145,7 +145,7 @@ class OnPolicyRunner:
         storage slot included (a device index), so on CUDA (``PPOCfg.rollout_cuda_graph``) each is recorded
         once as a CUDA graph and replayed. On the CPU, and when the capture fails, they run eagerly."""
         env, st = self.env, self.storage
-        self._slot.zero_()
+        self._slot.fill_(st.step)  # the device-side slot follows the storage's own step count
         with torch.no_grad():
             for _ in range(self.cfg.ppo.num_steps_per_env):
                 st.advance()
@@ -189,7 +189,9 @@ class OnPolicyRunner:
     def _step_and_record_graphs(self) -> None:
         """Take this step for real on a side stream (lazy initialisations, and the env's own graph capture,
         happen there, as torch's capture requires), then record ``_act`` and ``_record`` on that stream:
-        recording launches nothing, so the rollout goes on from where this step left it."""
+        recording launches nothing, so the rollout goes on from where this step left it. The graphs keep
+        the tensors and settings of this moment (the networks, noise, statistics and storage objects, the
+        configuration's constants): rebuild the runner rather than rebinding any of them."""
         current = torch.cuda.current_stream(self.device)
         side = torch.cuda.Stream(self.device)
         side.wait_stream(current)
@@ -201,11 +203,13 @@ class OnPolicyRunner:
         try:
             pool = torch.cuda.graph_pool_handle()  # replayed in recording order, so one pool serves both
             graphs = []
-            for half in (self._act, self._record):
-                graph = torch.cuda.CUDAGraph()
-                with torch.cuda.graph(graph, pool=pool, stream=side):
-                    half()
-                graphs.append(graph)
+            # the outer context puts the current stream back even when a refused capture's exit raises
+            with torch.cuda.stream(side):
+                for half in (self._act, self._record):
+                    graph = torch.cuda.CUDAGraph()
+                    with torch.cuda.graph(graph, pool=pool, stream=side):
+                        half()
+                    graphs.append(graph)
         except RuntimeError as exc:  # a capture the driver refuses: keep collecting, eagerly
             self._rollout_graph_failed = True
             warnings.warn(f"CUDA graph capture of the rollout step failed ({exc}); stepping eagerly", stacklevel=2)

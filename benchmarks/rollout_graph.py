@@ -1,14 +1,16 @@
 """Rollout benchmark: the rollout step's torch work as two recorded CUDA graphs against the same code run
 eagerly (``PPOCfg.rollout_cuda_graph``), on the real env, back to back on one card.
 
-For each world count: one env, two runners with the same weights (graphed and eager). After a warm-up
-rollout each (compiles, records the env's and the rollout's graphs), both collect one rollout from the
-same env state, exploration noise and RNG state, and the stored fields are compared (the float64
-episode statistics are sums of atomics, so only their order may differ). Then ``--repeats`` rollouts of
-each are timed. Prints seconds per rollout (``num_steps_per_env`` steps), the speed-up, the largest
-difference of any stored field, and the card.
+For each world count: one env, two runners (graphed and eager). Twice, both collect a rollout from the
+same env state, weights, exploration noise and RNG state, and everything is compared: the stored fields,
+returns and advantages, the episode statistics, and what the next rollout starts from (env state, noise,
+RNG state). First the recording rollout (its first step runs for real, the rest are replays), then, after
+a PPO update and a normaliser update of the weights, a rollout of pure replays. Then ``--repeats``
+rollouts of each are timed. Prints seconds per rollout (``num_steps_per_env`` steps), the speed-up, the
+fields that differ, and the card; exits non-zero unless everything is bit-identical.
 
     python benchmarks/rollout_graph.py --num-envs 4096 8192 --terrain all
+    python benchmarks/rollout_graph.py --num-envs 8192 --set ppo.noise_correlation=0   # white noise (rsample)
     python benchmarks/rollout_graph.py --device cpu --num-envs 16 --repeats 1   # the eager path only
 """
 
@@ -65,6 +67,20 @@ def timed(runner: OnPolicyRunner, repeats: int, device: str) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
+def after_rollout(runner: OnPolicyRunner) -> dict[str, torch.Tensor]:
+    """What the next rollout starts from, flattened for comparison: env state, noise and RNG state."""
+    saved = rollout_state(runner)
+    out = {f"after: {k}": v for k, v in saved["env"].items()}
+    if saved["noise"] is not None:
+        out["after: noise"] = saved["noise"]["eps"]
+    out["after: rng"] = saved["rng"]
+    return out
+
+
+def compare(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> dict[str, float]:
+    return {k: float((a[k].double() - b[k].double()).abs().max()) if a[k].numel() else 0.0 for k in a}
+
+
 def bench(n: int, terrain: str, device: str, repeats: int, overrides: tuple[str, ...]) -> dict:
     cfg = TrainCfg()
     for assignment in overrides:
@@ -77,18 +93,31 @@ def bench(n: int, terrain: str, device: str, repeats: int, overrides: tuple[str,
     env.reset()
     env.randomize_episode_steps()
     graphed, eager = OnPolicyRunner(env, cfg), OnPolicyRunner(env, eager_cfg)
-    eager.ac.load_state_dict(graphed.ac.state_dict())
-    for runner in (graphed, eager):  # warm-up: kernels, the env's graphs, the rollout's graphs
-        collect(runner)
-    start = rollout_state(graphed)
-    a = collect(graphed)
+    diffs: dict[str, float] = {}
+    # 1. The recording rollout (its first step runs for real on a side stream, the others are replays)
+    #    against the eager one, from the same env state, weights, noise and RNG state.
+    start, weights = rollout_state(graphed), copy.deepcopy(graphed.ac.state_dict())
+    a = collect(graphed) | after_rollout(graphed)
+    middle = rollout_state(graphed)
     restore(eager, start)
-    b = collect(eager)
-    diff = {k: float((a[k].double() - b[k].double()).abs().max()) for k in a}
+    eager.ac.load_state_dict(weights)
+    b = collect(eager) | after_rollout(eager)
+    diffs.update({f"recording rollout, {k}": v for k, v in compare(a, b).items()})
+    # 2. After a PPO update and a normaliser update (new weights and statistics in the same tensors), a
+    #    rollout of pure replays against the eager one, again from one state.
+    graphed.alg.update(graphed.storage)
+    st = graphed.storage
+    graphed.ac.update_normalization(st.obs.flatten(0, 1), st.critic.flatten(0, 1))
+    eager.ac.load_state_dict(graphed.ac.state_dict())
+    restore(graphed, middle)
+    a = collect(graphed) | after_rollout(graphed)
+    restore(eager, middle)
+    b = collect(eager) | after_rollout(eager)
+    diffs.update({f"replayed rollout, {k}": v for k, v in compare(a, b).items()})
     graph_s, eager_s = timed(graphed, repeats, device), timed(eager, repeats, device)
     return {"num_envs": n, "terrain": terrain, "steps": cfg.ppo.num_steps_per_env, "eager_s": eager_s,
-            "graph_s": graph_s, "recorded": graphed._step_graphs is not None, "max_difference": diff,
-            "card": card_name(device)}
+            "graph_s": graph_s, "recorded": graphed._step_graphs is not None, "max_difference": diffs,
+            "noise_correlation": cfg.ppo.noise_correlation, "card": card_name(device)}
 
 
 def main() -> None:
@@ -101,19 +130,24 @@ def main() -> None:
     p.add_argument("--out", help="also write the rows as JSON here")
     args = p.parse_args()
     rows = [bench(n, args.terrain, args.device, args.repeats, tuple(args.overrides)) for n in args.num_envs]
-    print(f"card: {rows[0]['card']}, terrain {args.terrain}, {rows[0]['steps']} steps per rollout")
-    print("| worlds | eager s/rollout | CUDA graph s/rollout | speed-up | graph recorded | "
-          "largest stored-field difference | episode-statistics difference |")
+    print(f"card: {rows[0]['card']}, terrain {args.terrain}, {rows[0]['steps']} steps per rollout, "
+          f"noise correlation {rows[0]['noise_correlation']}")
+    print("| worlds | eager s/rollout | CUDA graph s/rollout | speed-up | graph recorded | fields that differ "
+          "(of stored data, episode statistics, the state after) | largest difference |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        diff = dict(r["max_difference"])
-        stats = diff.pop("episode statistics")
+        diff = r["max_difference"]
+        differ = [k for k, v in diff.items() if v != 0.0]
         worst = max(diff, key=diff.get)
         print(f"| {r['num_envs']} | {r['eager_s']:.4f} | {r['graph_s']:.4f} | {r['eager_s'] / r['graph_s']:.2f}x | "
-              f"{r['recorded']} | {diff[worst]:.1e} ({worst}) | {stats:.1e} |")
+              f"{r['recorded']} | {len(differ)} of {len(diff)} | {diff[worst]:.1e} ({worst}) |")
+        for k in differ[:20]:
+            print(f"  differs: {k}: {diff[k]:.2e}")
     if args.out:
         with open(args.out, "w") as f:
             json.dump(rows, f, indent=1)
+    if any(v != 0.0 for r in rows for v in r["max_difference"].values()):
+        raise SystemExit("the graphed rollout does not reproduce the eager one bit for bit")
 
 
 if __name__ == "__main__":
