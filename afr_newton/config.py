@@ -457,8 +457,10 @@ class PPOCfg:
     # On CUDA, record the rollout step's torch work before and after env.advance (policy and critic
     # forward passes, sampling, storage writes, bootstrap values, episode statistics, noise restarts;
     # about 150 kernel launches) as two CUDA graphs and replay them (afr_newton/runner.py). The CPU, and
-    # a capture the driver refuses, run the same code eagerly.
-    rollout_cuda_graph: bool = True
+    # a capture the driver refuses, run the same code eagerly. Off until it has run on a GPU:
+    # `python benchmarks/rollout_graph.py` must find it bit-identical to the eager rollout (the CPU path
+    # is, tests/test_training.py) and faster; no GPU could be started since it was written (2026-12-18).
+    rollout_cuda_graph: bool = False
     # torch's float32 matmul precision on CUDA (torch.set_float32_matmul_precision, set when the learner
     # is built): "highest" keeps full float32 matmuls, "high" lets cuBLAS use TF32 tensor cores (10-bit
     # mantissa products, float32 sums), "medium" bfloat16. Not in the paper; legged_gym and rsl_rl leave
