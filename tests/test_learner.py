@@ -114,6 +114,23 @@ def test_storage_guards():
         s.compute_returns(torch.zeros(2), 0.99, 0.95)
 
 
+def test_storage_write_through_a_device_slot_matches_an_int_slot():
+    """RolloutStorage.write: a one-element index tensor (what the recorded rollout uses) writes the same
+    step as the int index; bool and (N, 1) inputs are converted and reshaped; unknown names are refused."""
+    g = torch.Generator().manual_seed(3)
+    a, b = RolloutStorage(4, 3, 2, 1, 1), RolloutStorage(4, 3, 2, 1, 1)
+    for t in range(3):
+        obs, values = torch.randn(4, 2, generator=g), torch.randn(4, 1, generator=g)
+        dones = torch.rand(4, generator=g) < 0.5
+        a.write(t, obs=obs, values=values, dones=dones)
+        b.write(torch.tensor([t]), obs=obs, values=values, dones=dones)
+    for k in ("obs", "values", "dones"):
+        torch.testing.assert_close(getattr(a, k), getattr(b, k), rtol=0, atol=0)
+    assert a.obs.abs().sum(-1).min() > 0 and a.dones.dtype == torch.float32
+    with pytest.raises(KeyError, match="no field 'step'"):
+        a.write(0, step=torch.zeros(4))
+
+
 # ---------------------------------------------------------------------------------------------------
 # PPO losses and schedule
 # ---------------------------------------------------------------------------------------------------
