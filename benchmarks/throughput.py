@@ -241,8 +241,8 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
     return out
 
 
-def graph_word(recorded: bool | None) -> str:
-    return {True: "graph", False: "eager", None: "?"}[recorded]
+def graph_word(recorded: bool) -> str:
+    return "graph" if recorded else "eager"
 
 
 def table(rows: list[dict], card: str) -> str:
@@ -259,7 +259,7 @@ def table(rows: list[dict], card: str) -> str:
             f"{r['solver_iterations']},{r['ls_iterations']} / {r['rigid_body_interval']} | "
             f"{r['physics_env_steps_per_s']:,.0f} | {r['physics_substeps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['train_env_steps_per_s']:,.0f} | "
             f"{r['collection_s_per_iter']:.3f} + {r['learning_s_per_iter']:.3f} | "
-            f"{graph_word(r.get('rollout_graph_recorded'))} / {graph_word(r['update_graph_recorded'])}, "
+            f"{graph_word(r['rollout_graph_recorded'])} / {graph_word(r['update_graph_recorded'])}, "
             f"{r['matmul_precision']} | "
             f"{r['b_over_a']:.2f} | {r['c_over_a']:.2f} | {r['mem_in_use_gb']:.1f} | "
             f"{r['contact_overflow_substeps']}/{r['solver_overflow']} |"
