@@ -296,25 +296,42 @@ class OnPolicyRunner:
         return row
 
     # ----------------------------------------------------------------------------------------------
-    def state_dict(self) -> dict:
-        rng = {
-            "torch": torch.get_rng_state(),
-            "generator": self.generator.get_state(),
-        }
+    def rng_state(self) -> dict[str, torch.Tensor]:
+        """torch's CPU RNG, the learner's generator (mini-batch draws) and, on CUDA, the device's RNG."""
+        rng = {"torch": torch.get_rng_state(), "generator": self.generator.get_state()}
         if self.device.type == "cuda":
             rng["cuda"] = torch.cuda.get_rng_state(self.device)
+        return rng
+
+    def load_rng_state(self, rng: dict[str, torch.Tensor]) -> None:
+        torch.set_rng_state(rng["torch"].cpu())
+        self.generator.set_state(rng["generator"].cpu())  # torch wants RNG states as CPU byte tensors
+        if "cuda" in rng and self.device.type == "cuda":
+            torch.cuda.set_rng_state(rng["cuda"].cpu(), self.device)
+
+    def snapshot(self) -> dict:
+        """What the next rollout starts from besides the weights, in memory: the env state, the exploration
+        noise (None for white noise) and the RNG states. ``restore`` puts it back; checkpoints hold it too."""
+        return {"env": self.env.state_dict(), "exploration_noise": self.noise.state_dict(),
+                "rng": self.rng_state()}
+
+    def restore(self, snapshot: dict) -> None:
+        self.env.load_state_dict(snapshot["env"])
+        if snapshot["exploration_noise"] is not None:
+            self.noise.load_state_dict(snapshot["exploration_noise"])
+        self.load_rng_state(snapshot["rng"])
+
+    def state_dict(self) -> dict:
         state = {
             "config": to_dict(self.cfg),
             "iteration": self.iteration,
             "total_steps": self.total_steps,
             "model": self.ac.state_dict(),
             "ppo": self.alg.state_dict(),
-            "env": self.env.state_dict(),
-            "rng": rng,
+            **self.snapshot(),
         }
-        noise = self.noise.state_dict()  # None for white noise: nothing to resume
-        if noise is not None:
-            state["exploration_noise"] = noise
+        if state["exploration_noise"] is None:  # white noise: nothing to resume
+            del state["exploration_noise"]
         return state
 
     def save(self, path: str | Path) -> Path | None:
@@ -353,11 +370,7 @@ class OnPolicyRunner:
         if load_env and self.world_size == 1 and "exploration_noise" in data:
             # (several ranks: rank 0's noise is the one saved, so every rank starts afresh, stationary)
             self.noise.load_state_dict(data["exploration_noise"])
-        rng = data["rng"]
-        torch.set_rng_state(rng["torch"].cpu())
-        self.generator.set_state(rng["generator"].cpu())  # torch wants RNG states as CPU byte tensors
-        if "cuda" in rng and self.device.type == "cuda":
-            torch.cuda.set_rng_state(rng["cuda"].cpu(), self.device)
+        self.load_rng_state(data["rng"])
 
 
 # NetworkCfg fields that change no parameter: a resumed run may set them anew (e.g. a lower std floor)

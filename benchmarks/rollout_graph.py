@@ -31,22 +31,6 @@ from afr_newton.env import FallRecoveryEnv
 from afr_newton.runner import OnPolicyRunner
 
 
-def rollout_state(runner: OnPolicyRunner) -> dict:
-    """Everything a rollout starts from, so that it can be repeated."""
-    rng = torch.cuda.get_rng_state(runner.device) if runner.device.type == "cuda" else torch.get_rng_state()
-    return {"env": runner.env.state_dict(), "noise": runner.noise.state_dict(), "rng": rng}
-
-
-def restore(runner: OnPolicyRunner, saved: dict) -> None:
-    runner.env.load_state_dict(saved["env"])
-    if saved["noise"] is not None:
-        runner.noise.load_state_dict(saved["noise"])
-    if runner.device.type == "cuda":
-        torch.cuda.set_rng_state(saved["rng"], runner.device)
-    else:
-        torch.set_rng_state(saved["rng"])
-
-
 def collect(runner: OnPolicyRunner) -> dict[str, torch.Tensor]:
     runner.storage.clear()
     runner.stats.clear()
@@ -69,11 +53,11 @@ def timed(runner: OnPolicyRunner, repeats: int, device: str) -> float:
 
 def after_rollout(runner: OnPolicyRunner) -> dict[str, torch.Tensor]:
     """What the next rollout starts from, flattened for comparison: env state, noise and RNG state."""
-    saved = rollout_state(runner)
+    saved = runner.snapshot()
     out = {f"after: {k}": v for k, v in saved["env"].items()}
-    if saved["noise"] is not None:
-        out["after: noise"] = saved["noise"]["eps"]
-    out["after: rng"] = saved["rng"]
+    if saved["exploration_noise"] is not None:
+        out["after: noise"] = saved["exploration_noise"]["eps"]
+    out.update({f"after: rng {k}": v for k, v in saved["rng"].items()})
     return out
 
 
@@ -96,10 +80,10 @@ def bench(n: int, terrain: str, device: str, repeats: int, overrides: tuple[str,
     diffs: dict[str, float] = {}
     # 1. The recording rollout (its first step runs for real on a side stream, the others are replays)
     #    against the eager one, from the same env state, weights, noise and RNG state.
-    start, weights = rollout_state(graphed), copy.deepcopy(graphed.ac.state_dict())
+    start, weights = graphed.snapshot(), copy.deepcopy(graphed.ac.state_dict())
     a = collect(graphed) | after_rollout(graphed)
-    middle = rollout_state(graphed)
-    restore(eager, start)
+    middle = graphed.snapshot()
+    eager.restore(start)
     eager.ac.load_state_dict(weights)
     b = collect(eager) | after_rollout(eager)
     diffs.update({f"recording rollout, {k}": v for k, v in compare(a, b).items()})
@@ -109,9 +93,9 @@ def bench(n: int, terrain: str, device: str, repeats: int, overrides: tuple[str,
     st = graphed.storage
     graphed.ac.update_normalization(st.obs.flatten(0, 1), st.critic.flatten(0, 1))
     eager.ac.load_state_dict(graphed.ac.state_dict())
-    restore(graphed, middle)
+    graphed.restore(middle)
     a = collect(graphed) | after_rollout(graphed)
-    restore(eager, middle)
+    eager.restore(middle)
     b = collect(eager) | after_rollout(eager)
     diffs.update({f"replayed rollout, {k}": v for k, v in compare(a, b).items()})
     graph_s, eager_s = timed(graphed, repeats, device), timed(eager, repeats, device)

@@ -177,15 +177,13 @@ def test_rollout_stores_what_a_plain_step_loop_stores(small_env):
     runner.rollout()  # a first rollout, so that the second starts mid-episode
     runner.storage.clear()
     small_env.info["episode_step"][:4] = small_env.max_episode_length - 5  # and half the worlds time out in it
-    start = (small_env.state_dict(), runner.noise.state_dict(), torch.get_rng_state())
+    start = runner.snapshot()
     runner.stats.clear()
     runner.rollout()
     got = {k: getattr(runner.storage, k).clone() for k in runner.storage.FIELDS}
     got_stats = runner.stats.buf.clone()
 
-    small_env.load_state_dict(start[0])
-    runner.noise.load_state_dict(start[1])
-    torch.set_rng_state(start[2])
+    runner.restore(start)
     st, ac, stats = runner.storage, runner.ac, EpisodeStats(len(small_env.terrain.types), "cpu")
     st.clear()
     _, hist, critic = small_env.get_observations()
