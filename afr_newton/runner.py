@@ -335,16 +335,18 @@ class OnPolicyRunner:
         return state
 
     def save(self, path: str | Path) -> Path | None:
-        """Write a checkpoint (atomically). With several ranks this is collective: every rank's env
-        state is gathered to rank 0, which alone writes."""
+        """Write a checkpoint (atomically). With several ranks this is collective: every rank's snapshot
+        (its env, exploration noise and RNG states) is gathered to rank 0, which alone writes."""
         state = self.state_dict()
         if self.world_size > 1:
             from .distributed import gather_objects
 
-            shards = gather_objects(state.pop("env"), self.world_size, self.rank)
+            mine = {"env": state.pop("env"), "exploration_noise": state.pop("exploration_noise", None),
+                    "rng": state["rng"]}
+            shards = gather_objects(mine, self.world_size, self.rank)
             if self.rank != 0:
                 return None
-            state["env_shards"] = shards
+            state["rank_shards"] = shards
         return save_checkpoint(path, state)
 
     def load(self, path: str | Path, *, load_env: bool = True) -> None:
@@ -358,19 +360,30 @@ class OnPolicyRunner:
         self.alg.load_state_dict(data["ppo"])
         self.iteration = int(data["iteration"])
         self.total_steps = int(data["total_steps"])
+        mine = self._saved_snapshot(data, path)
+        if mine is None:
+            return
         if load_env:
-            if "env_shards" in data:
-                shards = data["env_shards"]
-                if len(shards) != self.world_size:
-                    raise CheckpointError(f"{path} holds {len(shards)} ranks' env states; resume with "
-                                          f"--nproc-per-node {len(shards)} (now {self.world_size})")
-                self.env.load_state_dict(shards[self.rank])
-            else:
-                self.env.load_state_dict(data["env"])
-        if load_env and self.world_size == 1 and "exploration_noise" in data:
-            # (several ranks: rank 0's noise is the one saved, so every rank starts afresh, stationary)
-            self.noise.load_state_dict(data["exploration_noise"])
-        self.load_rng_state(data["rng"])
+            self.restore(mine)
+        else:
+            self.load_rng_state(mine["rng"])
+
+    def _saved_snapshot(self, data: dict, path) -> dict | None:
+        """This rank's env, noise and RNG state in a checkpoint; None where it holds none for this rank."""
+        if "env_shards" in data:  # several ranks, written before their noise and RNG states were saved too
+            data = dict(data, rank_shards=[{"env": e, "exploration_noise": None, "rng": data["rng"]}
+                                           for e in data["env_shards"]])
+        if "rank_shards" in data:
+            shards = data["rank_shards"]
+            if len(shards) != self.world_size:
+                raise CheckpointError(f"{path} holds {len(shards)} ranks' env states; resume with "
+                                      f"--nproc-per-node {len(shards)} (now {self.world_size})")
+            return shards[self.rank]
+        if self.rank > 0:
+            # one process's checkpoint resumed on several ranks: rank 0 continues its worlds, the others keep
+            # the fresh worlds, noise and RNG of their own seed (a copy would make every rank collect the same)
+            return None
+        return {"env": data["env"], "exploration_noise": data.get("exploration_noise"), "rng": data["rng"]}
 
 
 # NetworkCfg fields that change no parameter: a resumed run may set them anew (e.g. a lower std floor)

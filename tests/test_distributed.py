@@ -1,4 +1,5 @@
-"""Data-parallel PPO over 2 gloo processes equals one process trained on the union of their batches."""
+"""Data-parallel PPO over 2 gloo processes equals one process trained on the union of their batches; a checkpoint
+written by 2 ranks gives each rank back its own env, exploration noise and RNG states."""
 
 import os
 import socket
@@ -96,6 +97,75 @@ def test_two_ranks_match_one_process_on_the_union(tmp_path):
         err_alone = (alone[k] - ref[k]).double().norm() / step.norm().clamp(min=1e-12)
         assert err < 0.05, f"{k}: distributed update is {err:.3f} (relative) away from the union run"
         assert err_alone > 5 * err, f"{k}: one rank's data alone is as close ({err_alone:.3f}); the test could not fail"
+
+
+def _checkpoint_worker(rank: int, port: int, out_dir: str) -> None:
+    import dataclasses
+
+    from conftest import flat_cfg
+
+    from afr_newton.config import TrainCfg
+    from afr_newton.distributed import DistInfo, hooks
+    from afr_newton.env import FallRecoveryEnv
+    from afr_newton.runner import OnPolicyRunner
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    dist.init_process_group("gloo", rank=rank, world_size=2)
+    try:
+        cfg = TrainCfg()
+        cfg.env = flat_cfg(4)
+        cfg.ppo.num_steps_per_env = 4
+        env = FallRecoveryEnv(dataclasses.replace(cfg.env, seed=cfg.env.seed + rank))  # as `afr-newton train`
+        rank_hooks = hooks(DistInfo(rank=rank, world_size=2))
+        runner = OnPolicyRunner(env, cfg, **rank_hooks)
+        runner.rollout()  # env, noise and RNG move on from their seeds
+        path = os.path.join(out_dir, "model.pt")
+        runner.save(path)  # collective
+        expected = runner.snapshot()
+        env.reset()
+        resumed = OnPolicyRunner(env, cfg, **rank_hooks)  # seeds the RNG afresh
+        dist.barrier()  # rank 0 has written the file
+        resumed.load(path)
+        out = {"expected": expected, "resumed": resumed.snapshot()}
+        # a one-process checkpoint resumed on 2 ranks: rank 0 continues its worlds, rank 1 keeps its own
+        single = os.path.join(out_dir, "single.pt")
+        if rank == 0:
+            one = OnPolicyRunner(env, cfg)
+            one.save(single)
+            out["single"] = one.snapshot()
+        out["before single"] = resumed.snapshot()
+        dist.barrier()
+        resumed.load(single)
+        out["after single"] = resumed.snapshot()
+        torch.save(out, os.path.join(out_dir, f"rank{rank}.pt"))
+        dist.barrier()
+    finally:
+        dist.destroy_process_group()
+
+
+def _flat(snapshot: dict) -> dict[str, torch.Tensor]:
+    out = {f"env {k}": v for k, v in snapshot["env"].items()}
+    out |= {f"rng {k}": v for k, v in snapshot["rng"].items()}
+    out["noise"] = snapshot["exploration_noise"]["eps"]
+    return out
+
+
+def test_each_rank_resumes_its_own_env_noise_and_rng(tmp_path):
+    mp.spawn(_checkpoint_worker, args=(free_port(), str(tmp_path)), nprocs=2, join=True)
+    ranks = [torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1)]
+    for r, saved in enumerate(ranks):
+        expected, resumed = _flat(saved["expected"]), _flat(saved["resumed"])
+        for k, v in expected.items():
+            torch.testing.assert_close(resumed[k], v, rtol=0, atol=0, msg=f"rank {r}: {k}")
+    first, second = _flat(ranks[0]["expected"]), _flat(ranks[1]["expected"])
+    # the ranks explore differently, so a checkpoint that gave every rank rank 0's state would fail above
+    for k in ("noise", "rng torch", "env state/joint_q"):
+        assert not torch.equal(first[k], second[k]), k
+    single_0, single_1 = (_flat(ranks[r]["after single"]) for r in (0, 1))
+    written, kept_1 = _flat(ranks[0]["single"]), _flat(ranks[1]["before single"])
+    for k in kept_1:
+        assert torch.equal(single_0[k], written[k]), f"rank 0 did not take the one-process checkpoint's {k}"
+        assert torch.equal(single_1[k], kept_1[k]), f"rank 1 took rank 0's {k} from a one-process checkpoint"
 
 
 @pytest.mark.parametrize("world", [1])
