@@ -350,6 +350,9 @@ class OnPolicyRunner:
         return save_checkpoint(path, state)
 
     def load(self, path: str | Path, *, load_env: bool = True) -> None:
+        """Resume from a checkpoint: weights, optimizer, counters and, with ``load_env``, this rank's env,
+        exploration noise and RNG states. ``load_env=False`` keeps the env, noise and RNG of this run's seed
+        (e.g. to go on training with another number of worlds)."""
         data = load_checkpoint(path, map_location=self.device)
         saved = train_cfg_from_dict(data["config"])
         _check_compatible(saved, self.cfg, path)
@@ -360,13 +363,10 @@ class OnPolicyRunner:
         self.alg.load_state_dict(data["ppo"])
         self.iteration = int(data["iteration"])
         self.total_steps = int(data["total_steps"])
-        mine = self._saved_snapshot(data, path)
-        if mine is None:
-            return
         if load_env:
-            self.restore(mine)
-        else:
-            self.load_rng_state(mine["rng"])
+            mine = self._saved_snapshot(data, path)
+            if mine is not None:
+                self.restore(mine)
 
     def _saved_snapshot(self, data: dict, path) -> dict | None:
         """This rank's env, noise and RNG state in a checkpoint; None where it holds none for this rank."""

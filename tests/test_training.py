@@ -118,6 +118,32 @@ def test_resume_may_lower_the_std_floor(tmp_path, small_env):
     torch.testing.assert_close(std_before - std_after, torch.full_like(std_before, cfg.network.min_std - 0.01))
 
 
+def test_load_without_env_takes_the_weights_and_keeps_this_runs_state(tmp_path, small_env):
+    """``load(path, load_env=False)``: the checkpoint's weights and iteration, but the env, exploration noise
+    and RNG states stay this run's (a full load would put the saved ones back)."""
+    cfg = small_train_cfg()
+    saved = OnPolicyRunner(small_env, cfg)
+    saved.iteration = 7
+    with torch.no_grad():
+        next(saved.ac.parameters()).add_(1.0)  # weights a fresh runner does not have
+    path = saved.save(tmp_path / "model_7.pt")
+    fresh = OnPolicyRunner(small_env, cfg)
+    fresh.rollout()  # env, noise and RNG move on from the saved ones
+    fresh.storage.clear()
+    before = fresh.snapshot()
+    fresh.load(path, load_env=False)
+    assert fresh.iteration == 7
+    for k, v in params(saved).items():
+        torch.testing.assert_close(params(fresh)[k], v, rtol=0, atol=0)
+    after = fresh.snapshot()
+    for k, v in before["env"].items():
+        assert torch.equal(after["env"][k], v), k
+    assert torch.equal(after["exploration_noise"]["eps"], before["exploration_noise"]["eps"])
+    assert torch.equal(after["rng"]["torch"], before["rng"]["torch"])
+    fresh.load(path)  # and a full load does put them back, so the checks above could fail
+    assert not torch.equal(fresh.snapshot()["exploration_noise"]["eps"], before["exploration_noise"]["eps"])
+
+
 def test_a_stop_request_saves_the_iteration_it_ends_on(tmp_path, small_env):
     """Ctrl-C / SIGTERM during `afr-newton train`: the first signal only sets the flag (the iteration
     finishes), learn() then writes model_<it>.pt off the save interval and returns; a second signal aborts."""
