@@ -51,9 +51,9 @@ def timed(runner: OnPolicyRunner, repeats: int, device: str) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
-def after_rollout(runner: OnPolicyRunner) -> dict[str, torch.Tensor]:
-    """What the next rollout starts from, flattened for comparison: env state, noise and RNG state."""
-    saved = runner.snapshot()
+def flat(saved: dict) -> dict[str, torch.Tensor]:
+    """A runner's snapshot (what the next rollout starts from: env, noise and RNG state), flattened for
+    comparison."""
     out = {f"after: {k}": v for k, v in saved["env"].items()}
     if saved["exploration_noise"] is not None:
         out["after: noise"] = saved["exploration_noise"]["eps"]
@@ -81,11 +81,12 @@ def bench(n: int, terrain: str, device: str, repeats: int, overrides: tuple[str,
     # 1. The recording rollout (its first step runs for real on a side stream, the others are replays)
     #    against the eager one, from the same env state, weights, noise and RNG state.
     start, weights = graphed.snapshot(), copy.deepcopy(graphed.ac.state_dict())
-    a = collect(graphed) | after_rollout(graphed)
+    a = collect(graphed)
     middle = graphed.snapshot()
+    a |= flat(middle)
     eager.restore(start)
     eager.ac.load_state_dict(weights)
-    b = collect(eager) | after_rollout(eager)
+    b = collect(eager) | flat(eager.snapshot())
     diffs.update({f"recording rollout, {k}": v for k, v in compare(a, b).items()})
     # 2. After a PPO update and a normaliser update (new weights and statistics in the same tensors), a
     #    rollout of pure replays against the eager one, again from one state.
@@ -94,9 +95,9 @@ def bench(n: int, terrain: str, device: str, repeats: int, overrides: tuple[str,
     graphed.ac.update_normalization(st.obs.flatten(0, 1), st.critic.flatten(0, 1))
     eager.ac.load_state_dict(graphed.ac.state_dict())
     graphed.restore(middle)
-    a = collect(graphed) | after_rollout(graphed)
+    a = collect(graphed) | flat(graphed.snapshot())
     eager.restore(middle)
-    b = collect(eager) | after_rollout(eager)
+    b = collect(eager) | flat(eager.snapshot())
     diffs.update({f"replayed rollout, {k}": v for k, v in compare(a, b).items()})
     graph_s, eager_s = timed(graphed, repeats, device), timed(eager, repeats, device)
     return {"num_envs": n, "terrain": terrain, "steps": cfg.ppo.num_steps_per_env, "eager_s": eager_s,
