@@ -48,7 +48,8 @@ def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} does not exist; pass the path of a model_*.pt written by 'afr-newton train'")
+        raise CheckpointError(f"checkpoint {path} does not exist; pass the path of a model_*.pt written by "
+                              "'afr-newton train'")
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:

@@ -124,7 +124,8 @@ def cmd_train(args) -> int:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
     remaining = max(cfg.iterations - runner.iteration, 0)
-    logger = TrainLogger(run_dir, total=cfg.iterations, start=runner.iteration, progress=not args.no_progress) if lead else None
+    logger = (TrainLogger(run_dir, total=cfg.iterations, start=runner.iteration, progress=not args.no_progress)
+              if lead else None)
     try:
         with StopRequest() as stop:
             runner.learn(remaining, logger=logger, stop=stop)
@@ -192,7 +193,8 @@ def cmd_terrain(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="afr-newton", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="afr-newton", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train a fall-recovery policy")

@@ -479,7 +479,8 @@ class PPOCfg:
             raise ValueError(f"PPOCfg.matmul_precision must be one of {', '.join(MATMUL_PRECISIONS)}, "
                              f"got {self.matmul_precision!r}")
         if not 0.0 <= self.noise_correlation < 1.0:
-            raise ValueError(f"PPOCfg.noise_correlation must be in [0, 1) (0: white noise), got {self.noise_correlation}")
+            raise ValueError(f"PPOCfg.noise_correlation must be in [0, 1) (0: white noise), "
+                             f"got {self.noise_correlation}")
         if self.num_steps_per_env < 1 or self.num_mini_batches < 1 or self.num_learning_epochs < 1:
             raise ValueError("PPOCfg: num_steps_per_env, num_mini_batches, num_learning_epochs must be >= 1")
         if self.schedule not in ("adaptive", "fixed"):

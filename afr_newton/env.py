@@ -129,7 +129,8 @@ class FallRecoveryEnv:
         with wp.ScopedDevice(self.device):
             self.scene: Scene = build_scene(cfg, self.spec, self.terrain, self.device)
             self._allocate()
-        self.torch_device = torch.device("cuda", wp.get_device(self.device).ordinal) if self.device.startswith("cuda") else torch.device("cpu")
+        self.torch_device = (torch.device("cuda", wp.get_device(self.device).ordinal)
+                             if self.device.startswith("cuda") else torch.device("cpu"))
         self._views()
         self._graphs: dict[bool, object] = {}  # one CUDA graph per variant: with / without new rigid-body draws
         self.reset_gated: dict[bool, bool] = {}  # per variant: whether its reset path is a conditional node
@@ -250,7 +251,8 @@ class FallRecoveryEnv:
         rng = np.random.default_rng(cfg.seed)
         types = np.arange(n) % len(t.types)
         max_init = min(cfg.terrain.max_init_level, t.num_levels - 1)
-        levels = rng.integers(0, max_init + 1, size=n) if cfg.terrain.curriculum else rng.integers(0, t.num_levels, size=n)
+        levels = (rng.integers(0, max_init + 1, size=n) if cfg.terrain.curriculum
+                  else rng.integers(0, t.num_levels, size=n))
         self.types = wp.array(types.astype(np.int32), dtype=int, device=dev)
         self.levels = wp.array(levels.astype(np.int32), dtype=int, device=dev)
         self.spawn_points = wp.array(t.spawn_points.astype(np.float32), dtype=wp.vec3, device=dev)
@@ -273,7 +275,8 @@ class FallRecoveryEnv:
         v = lambda rg: wp.vec2(rg.low, rg.high) if rg is not None else wp.vec2(0.0, 0.0)  # noqa: E731
         r.payload, r.kp_factor, r.kd_factor = v(dr.payload), v(dr.kp_factor), v(dr.kd_factor)
         r.motor_strength, r.com_shift, r.friction = v(dr.motor_strength), v(dr.com_shift), v(dr.friction)
-        r.trunk_mass, r.hip_mass, r.thigh_mass, r.calf_mass = v(dr.trunk_mass), v(dr.hip_mass), v(dr.thigh_mass), v(dr.calf_mass)
+        r.trunk_mass, r.hip_mass, r.thigh_mass, r.calf_mass = (
+            v(dr.trunk_mass), v(dr.hip_mass), v(dr.thigh_mass), v(dr.calf_mass))
         r.use_trunk = int(dr.trunk_mass is not None)
         r.use_hip = int(dr.hip_mass is not None)
         r.use_thigh = int(dr.thigh_mass is not None)
@@ -357,7 +360,8 @@ class FallRecoveryEnv:
             ])
             if sub % cfg.contacts.collision_interval == 0:
                 sc.pipeline.collide(self.state_0, sc.contacts)
-            sc.solver.step(self.state_0, self.state_1, self.control, sc.contacts, cfg.sim_dt, observables=sc.observables)
+            sc.solver.step(self.state_0, self.state_1, self.control, sc.contacts, cfg.sim_dt,
+                           observables=sc.observables)
             self.state_0, self.state_1 = self.state_1, self.state_0
             self._launch(contacts.count_overflow_kernel, n, [
                 sc.contacts.rigid_contact_count, sc.contacts.rigid_contact_max, sc.pipeline.broad_phase_pair_count,
@@ -487,9 +491,9 @@ class FallRecoveryEnv:
         self._launch(terminations.termination_kernel, n, [
             self.gravity_b, self.base_height, self.trunk_contact, self.foot_contact, self.base_lin_vel,
             self.base_ang_vel, self.nonfinite, sc.max_gravity_z, sc.min_height_fraction * self.spec.nominal_height,
-            sc.min_feet_in_contact, sc.max_lin_speed, sc.max_ang_speed, sc.hold_steps, cfg.episode_length, cfg.policy_dt, self.episode_start,
-            self.episode_step, self.stand_count, self.stand_start, self.success, self.time_out, self.done,
-            self.recovery_time,
+            sc.min_feet_in_contact, sc.max_lin_speed, sc.max_ang_speed, sc.hold_steps, cfg.episode_length,
+            cfg.policy_dt, self.episode_start, self.episode_step, self.stand_count, self.stand_start, self.success,
+            self.time_out, self.done, self.recovery_time,
         ])
         self._launch(terminations.promotion_kernel, n, [
             self.success, self.time_out, self.gravity_b, self.base_height, self.trunk_contact,
@@ -501,9 +505,9 @@ class FallRecoveryEnv:
             self.gravity_b, self.base_height, self.foot_contact, self.trunk_contact, self.q, self.qd, self.qd_prev,
             self.torques, self.actions, self.actions_prev, self.actions_prev2, self.q_stand, self.soft_lower,
             self.soft_upper, self.qd_max, self.reward_weights, rp.upright_epsilon, self.spec.nominal_height,
-            rp.target_height_sigma, rp.target_posture_sigma, rp.joint_velocity_soft_fraction, rp.joint_velocity_excess_clip,
-            cfg.policy_dt, cfg.policy_dt if rp.scale_by_dt else 1.0, int(rp.only_positive_rewards), self.valid,
-            self.terms, self.reward, self.episode_sums,
+            rp.target_height_sigma, rp.target_posture_sigma, rp.joint_velocity_soft_fraction,
+            rp.joint_velocity_excess_clip, cfg.policy_dt, cfg.policy_dt if rp.scale_by_dt else 1.0,
+            int(rp.only_positive_rewards), self.valid, self.terms, self.reward, self.episode_sums,
         ])
         self._launch(_record_episode_kernel, (n, len(REWARD_TERMS)), [self.done, self.episode_sums, self.final_sums])
         wp.copy(self.terminal_critic, self.critic)
@@ -552,11 +556,13 @@ class FallRecoveryEnv:
         if not isinstance(actions, torch.Tensor):
             raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
         if actions.shape != (self.num_envs, self.num_actions):
-            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), "
+                             f"got {tuple(actions.shape)}")
         if actions.dtype != torch.float32:
             raise TypeError(f"actions must be float32, got {actions.dtype}; use actions.float()")
         if actions.device != self.torch_device:
-            raise ValueError(f"actions are on {actions.device} but the env runs on {self.torch_device}; move them with .to()")
+            raise ValueError(f"actions are on {actions.device} but the env runs on {self.torch_device}; "
+                             "move them with .to()")
 
     def step(self, actions: torch.Tensor):
         """Advance one policy step (``decimation`` physics substeps). Returns
@@ -657,7 +663,8 @@ class FallRecoveryEnv:
             self.state_0.joint_qd.assign(qd.ravel())
             mask = wp.array(mask_np, dtype=int, device=self.device)
             self.world_mask.assign(np.append(mask_np.astype(bool), False))
-            newton.eval_fk(self.scene.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.world_mask)
+            newton.eval_fk(self.scene.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0,
+                           mask=self.world_mask)
             sc.solver.reset(self.state_0, world_mask=self.world_mask, flags=0)
             self.success.zero_()
             self._clear_episodes(mask)
@@ -685,15 +692,16 @@ class FallRecoveryEnv:
 
     def actions_for_pose(self, joint_pos) -> torch.Tensor:
         """The raw action whose PD target is ``joint_pos`` (12, policy order) in every world."""
-        a = (np.asarray(joint_pos, dtype=np.float32) - np.asarray(self.spec.q_init, dtype=np.float32)) / self.cfg.action_scale
+        a = ((np.asarray(joint_pos, dtype=np.float32) - np.asarray(self.spec.q_init, dtype=np.float32))
+             / self.cfg.action_scale)
         return torch.as_tensor(np.tile(a, (self.num_envs, 1)), device=self.torch_device)
 
     # checkpointing ---------------------------------------------------------------------------------
     _STATE_ARRAYS = (
         "actions", "actions_prev", "actions_prev2", "qd_prev", "history", "episode_step", "stand_count",
-        "stand_start", "episode_start", "episode_index", "levels", "types", "masses", "link_masses", "gain_factors", "com_offset",
-        "friction", "episode_sums", "final_sums", "obs", "critic", "heights", "success", "time_out", "done",
-        "recovery_time", "counters", "nonfinite_actions", "foot_force", "foot_contact", "trunk_contact",
+        "stand_start", "episode_start", "episode_index", "levels", "types", "masses", "link_masses", "gain_factors",
+        "com_offset", "friction", "episode_sums", "final_sums", "obs", "critic", "heights", "success", "time_out",
+        "done", "recovery_time", "counters", "nonfinite_actions", "foot_force", "foot_contact", "trunk_contact",
         "trunk_force", "torques",
     )
     _MODEL_ARRAYS = ("body_mass", "body_inv_mass", "body_inertia", "body_inv_inertia", "body_com", "shape_material_mu")

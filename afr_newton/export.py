@@ -40,7 +40,8 @@ class DeployablePolicy(nn.Module):
             masses = ac.denormalize_masses(m_hat)
         else:
             mean, _ = ac.actor(obs_t)
-            masses = torch.zeros(obs_history.shape[0], ac.num_masses, dtype=obs_history.dtype, device=obs_history.device)
+            masses = torch.zeros(obs_history.shape[0], ac.num_masses, dtype=obs_history.dtype,
+                                 device=obs_history.device)
         return mean, masses
 
 
@@ -96,7 +97,8 @@ def deployment_spec(cfg, spec: RobotSpec) -> dict:
             "frame_order": "oldest first; the last 42 entries are the current observation o_t",
             "at_reset": "all frames are the first observation of the episode (last_action = 0)",
         },
-        "outputs": {"actions": "(B, 12) raw actions a_t", "masses": "(B, 4) estimated trunk(+payload), hip, thigh, calf masses [kg] (zeros for ppo)"},
+        "outputs": {"actions": "(B, 12) raw actions a_t",
+                    "masses": "(B, 4) estimated trunk(+payload), hip, thigh, calf masses [kg] (zeros for ppo)"},
         "nominal_height": spec.nominal_height,
         "episode": {"length_steps": env.episode_length, "success_hold_steps": env.success.hold_steps},
     }

@@ -129,7 +129,8 @@ class EmpiricalNormalizer(nn.Module):
         mean = self.mean.to(torch.float64)
         delta = batch_mean - mean
         new_mean = mean + delta * (n / total.clamp(min=1.0))
-        m2 = self.var.to(torch.float64) * self.count + batch_m2 + delta.square() * (self.count * n / total.clamp(min=1.0))
+        m2 = (self.var.to(torch.float64) * self.count + batch_m2
+              + delta.square() * (self.count * n / total.clamp(min=1.0)))
         new_var = m2 / total.clamp(min=1.0)
         # An empty batch (n == 0) must leave the statistics untouched (and the var at its initial 1).
         has_data = total > 0

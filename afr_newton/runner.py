@@ -391,7 +391,8 @@ NETWORK_FIELDS_FREE_ON_RESUME = ("init_std", "min_std")
 
 
 def _check_compatible(saved: TrainCfg, current: TrainCfg, path) -> None:
-    problems = [f"network.{f.name} {getattr(saved.network, f.name)!r} (checkpoint) vs {getattr(current.network, f.name)!r}"
+    problems = [f"network.{f.name} {getattr(saved.network, f.name)!r} (checkpoint) vs "
+                f"{getattr(current.network, f.name)!r}"
                 for f in dataclasses.fields(saved.network)
                 if f.name not in NETWORK_FIELDS_FREE_ON_RESUME
                 and getattr(saved.network, f.name) != getattr(current.network, f.name)]

@@ -80,7 +80,8 @@ def main() -> None:
     result = {"afr": ours(args, "afr"), "ppo (ours)": ours(args, "ppo"), "rsl_rl PPO": rsl(args)}
     for name, f in result.items():
         last = f[-10:]
-        print(f"{name:12s} upright at episode end: first {sum(f[:5]) / 5:.3f}, last 10 mean {sum(last) / len(last):.3f}")
+        print(f"{name:12s} upright at episode end: first {sum(f[:5]) / 5:.3f}, "
+              f"last 10 mean {sum(last) / len(last):.3f}")
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(result, fh)

@@ -95,7 +95,8 @@ def main() -> None:
                 running &= ~d
             q10, q50, q90 = np.percentile(lowest, [10, 50, 90])
             print(f"| {kind} | {std:g} | {q10:+.2f} / {q50:+.2f} / {q90:+.2f} | {(lowest < 0).sum()} of {n} | "
-                  f"{(lowest < -0.9).sum()} of {n} | {motion / alive_steps:+.3f} | {total / alive_steps:+.3f} |", flush=True)
+                  f"{(lowest < -0.9).sum()} of {n} | {motion / alive_steps:+.3f} | {total / alive_steps:+.3f} |",
+                  flush=True)
 
 
 if __name__ == "__main__":

@@ -62,10 +62,11 @@ def main() -> None:
         actions = f"sampled actions (noise correlation {beta})"
     print(f"{args.checkpoint}: {env.cfg.robot}, terrains {', '.join(env.terrain.types)}, {n} worlds, supine starts, "
           f"{actions}; percentiles 10 / 50 / 90 over the worlds still in their first episode")
-    print(f"test: height >= {sc.min_height_fraction} x nominal ({spec.nominal_height:.3f} m), g_z <= {sc.max_gravity_z}, "
-          f">= {sc.min_feet_in_contact} feet, trunk free, speed < {sc.max_lin_speed} m/s, angular speed < "
-          f"{sc.max_ang_speed} rad/s, for {sc.hold_steps} steps")
-    print("| step | worlds | height x nominal | g_z | feet in contact | trunk contact (share) | ||q - q_stand||^2 [rad^2] |")
+    print(f"test: height >= {sc.min_height_fraction} x nominal ({spec.nominal_height:.3f} m), "
+          f"g_z <= {sc.max_gravity_z}, >= {sc.min_feet_in_contact} feet, trunk free, speed < {sc.max_lin_speed} m/s, "
+          f"angular speed < {sc.max_ang_speed} rad/s, for {sc.hold_steps} steps")
+    print("| step | worlds | height x nominal | g_z | feet in contact | trunk contact (share) | "
+          "||q - q_stand||^2 [rad^2] |")
     print("|---|---|---|---|---|---|---|")
     last_step = env.max_episode_length - 2  # the step before the time-out resets every world
     pose = {}  # the last snapshot printed
@@ -94,7 +95,8 @@ def main() -> None:
 
     episodes = run_episodes(env, policy, torque_world=None, max_steps=last_step + 1, on_step=snapshot)
     rt = episodes.recovery_time[episodes.success]
-    print(f"success: {int(episodes.success.sum())} of {n}" + (f", recovery time {np.mean(rt):.2f} s" if len(rt) else ""))
+    print(f"success: {int(episodes.success.sum())} of {n}"
+          + (f", recovery time {np.mean(rt):.2f} s" if len(rt) else ""))
     if pose:
         print("mean q - q_stand at the last step [rad]:", np.round((pose["q"] - q_stand).mean(axis=0), 2).tolist())
         fails = {"height": pose["h"] < sc.min_height_fraction, "g_z": pose["gz"] > sc.max_gravity_z,

@@ -100,8 +100,8 @@ def main() -> None:
         if args.out:
             with open(args.out, "w") as f:
                 json.dump({"args": vars(args), "arms": results}, f)
-    print(f"device {args.device}, {args.num_envs} worlds, {args.iterations} iterations, terrain {' '.join(args.terrain)}, "
-          f"training randomization {args.randomization}")
+    print(f"device {args.device}, {args.num_envs} worlds, {args.iterations} iterations, "
+          f"terrain {' '.join(args.terrain)}, training randomization {args.randomization}")
     print("| arm | changes | training episodes ending upright (2nd half) | final action std | "
           "from supine: success | ended upright |")
     print("|---|---|---|---|---|---|")

@@ -61,7 +61,8 @@ def main() -> None:
     hold = env.actions_for_pose(env.spec.q_stand)
     fold, ramp = args.from_crouch if args.from_crouch is not None else (0, 0)
     settle_end = fold + ramp + 25
-    if args.from_crouch is not None and (fold < 20 or ramp < 1 or settle_end + env.cfg.success.hold_steps > min(args.steps, env.cfg.episode_length)):
+    if args.from_crouch is not None and (
+            fold < 20 or ramp < 1 or settle_end + env.cfg.success.hold_steps > min(args.steps, env.cfg.episode_length)):
         raise SystemExit(f"--from-crouch {fold} {ramp}: needs FOLD >= 20, RAMP >= 1 and FOLD + RAMP + 25 + hold_steps "
                          f"({env.cfg.success.hold_steps}) <= min(--steps, episode length) = "
                          f"{min(args.steps, env.cfg.episode_length)}; shorten them or raise --steps")
@@ -99,21 +100,26 @@ def main() -> None:
     total = m[:, 0] + 4.0 * m[:, 1:].sum(axis=1)
     sc, nominal = env.cfg.success, env.spec.nominal_height
     start = f"held q_init for {fold} steps, ramped to q_stand over {ramp}, then " if args.from_crouch else ""
-    print(f"{args.robot}, {args.randomization} randomization, {env.num_envs} worlds, {args.steps} steps, {start}holding q_stand; "
+    print(f"{args.robot}, {args.randomization} randomization, {env.num_envs} worlds, {args.steps} steps, "
+          f"{start}holding q_stand; "
           f"test: g_z <= {sc.max_gravity_z}, height >= {sc.min_height_fraction} x {nominal:.3f} m, "
           f">= {sc.min_feet_in_contact} feet, trunk free, still, {sc.hold_steps} steps")
-    print("| total mass [kg] | trunk [kg] | thigh [kg] | base height [m] | x nominal | g_z | feet in contact | trunk contact | speed [m/s] | angular speed [rad/s] | longest stable stretch [steps] | success |")
+    print("| total mass [kg] | trunk [kg] | thigh [kg] | base height [m] | x nominal | g_z | feet in contact | "
+          "trunk contact | speed [m/s] | angular speed [rad/s] | longest stable stretch [steps] | success |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for w in np.argsort(total):
         print(f"| {total[w]:.1f} | {m[w, 0]:.1f} | {m[w, 2]:.2f} | {h[w]:.3f} | {h[w] / nominal:.2f} | {g[w]:.3f} | "
-              f"{f[w]:.1f} | {tc[w]:.1f} | {v[w]:.3f} | {w_[w]:.3f} | {longest[w]} | {'yes' if succeeded[w] else 'no'} |")
+              f"{f[w]:.1f} | {tc[w]:.1f} | {v[w]:.3f} | {w_[w]:.3f} | {longest[w]} | "
+              f"{'yes' if succeeded[w] else 'no'} |")
     print(f"success: {int(succeeded.sum())} of {n} worlds")
     if args.from_crouch is not None:
         print(f"\nper-step reward, mean over worlds (k_c = {env.penalty_scale:.3f} on the curriculum terms):")
-        print("| term | " + " | ".join(f"{k} (steps {a}-{min(b, a + phase_steps[k]) - 1})" for k, (a, b) in phases.items()) + " |")
+        print("| term | " + " | ".join(f"{k} (steps {a}-{min(b, a + phase_steps[k]) - 1})"
+                                       for k, (a, b) in phases.items()) + " |")
         print("|---|" + "---|" * len(phases))
         for j, name in enumerate((*REWARD_TERMS, "total")):
-            print(f"| {name} | " + " | ".join(f"{phase_sums[k][j] / max(phase_steps[k], 1):+.5f}" for k in phases) + " |")
+            print(f"| {name} | " + " | ".join(f"{phase_sums[k][j] / max(phase_steps[k], 1):+.5f}"
+                                              for k in phases) + " |")
 
 
 if __name__ == "__main__":

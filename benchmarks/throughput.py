@@ -257,7 +257,8 @@ def table(rows: list[dict], card: str) -> str:
         lines.append(
             f"| {r['terrain']} | {r['collision']} | {r['num_envs']} | {r['collision_interval']} / "
             f"{r['solver_iterations']},{r['ls_iterations']} / {r['rigid_body_interval']} | "
-            f"{r['physics_env_steps_per_s']:,.0f} | {r['physics_substeps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | {r['train_env_steps_per_s']:,.0f} | "
+            f"{r['physics_env_steps_per_s']:,.0f} | {r['physics_substeps_per_s']:,.0f} | {r['env_steps_per_s']:,.0f} | "
+            f"{r['train_env_steps_per_s']:,.0f} | "
             f"{r['collection_s_per_iter']:.3f} + {r['learning_s_per_iter']:.3f} | "
             f"{graph_word(r['rollout_graph_recorded'])} / {graph_word(r['update_graph_recorded'])}, "
             f"{r['matmul_precision']} | "

@@ -36,7 +36,8 @@ def test_train_resume_evaluate(tmp_path, capsys):
     assert main(args + ["--iterations", "2"]) == 2
     assert "--resume" in capsys.readouterr().err and (run / "model_3.pt").exists()
     assert len(list(csv.DictReader(open(run / "progress.csv")))) == 3
-    assert {"success_rate", "recovery_time", "mean_level", "estimator_rmse_kg", "reward/target_posture"} <= rows[0].keys()
+    assert {"success_rate", "recovery_time", "mean_level", "estimator_rmse_kg",
+            "reward/target_posture"} <= rows[0].keys()
     out = tmp_path / "eval"
     assert main(["evaluate", str(run / "model_3.pt"), "--terrain", "flat", "--episodes", "2", "--device", "cpu",
                  "--out", str(out)]) == 0

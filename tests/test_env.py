@@ -183,8 +183,8 @@ def test_randomization_spans_table2_and_is_in_the_model(dr_env):
     body_mass = model.body_mass.numpy().reshape(64, bpw)
     group = env.scene.body_group
     for g in range(4):
-        np.testing.assert_allclose(body_mass[:, group == g], np.repeat(last["m"][:, g:g + 1].numpy(), (group == g).sum(), 1),
-                                   rtol=1e-6)
+        np.testing.assert_allclose(body_mass[:, group == g],
+                                   np.repeat(last["m"][:, g:g + 1].numpy(), (group == g).sum(), 1), rtol=1e-6)
     rs = env.scene.robot_shapes
     mu = model.shape_material_mu.numpy()[: 64 * spw].reshape(64, spw)
     np.testing.assert_allclose(mu[:, :rs], np.repeat(last["mu"].numpy()[:, None], rs, 1), rtol=1e-6)

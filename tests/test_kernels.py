@@ -99,9 +99,9 @@ def test_reward_terms_match_numpy(only_positive, posture_sigma):
         inputs=[
             wpa(d["g"], wp.vec3), wpa(d["h"]), wpa(d["feet"]), wpa(d["trunk"]), wpa(d["q"]), wpa(d["qd"]),
             wpa(d["qd_prev"]), wpa(d["tau"]), wpa(d["a"]), wpa(d["a1"]), wpa(d["a2"]), wpa(d["q_stand"]),
-            wpa(d["lo"]), wpa(d["hi"]), wpa(d["qd_max"]), wpa(weights), p["eps"], p["h_target"], p["sigma"], p["psigma"],
-            p["frac"], p["clip"], p["dt"], p["scale"], only_positive, wp.array(valid, dtype=int, device=DEV),
-            terms, reward, sums,
+            wpa(d["lo"]), wpa(d["hi"]), wpa(d["qd_max"]), wpa(weights), p["eps"], p["h_target"], p["sigma"],
+            p["psigma"], p["frac"], p["clip"], p["dt"], p["scale"], only_positive,
+            wp.array(valid, dtype=int, device=DEV), terms, reward, sums,
         ],
         device=DEV,
     )

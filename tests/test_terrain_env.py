@@ -62,7 +62,8 @@ def test_no_fall_through_on_any_terrain_at_top_difficulty():
     assert health["contact_overflow_substeps"] == 0 and health["nonfinite_worlds"] == 0
     # the check itself sees a robot that is inside the terrain
     tall = int(np.argmax(env.terrain.boxes.half_extents[:, 2]))
-    env.set_pose([0], base_pos=[env.terrain.boxes.centers[tall]], base_quat=[[0, 0, 0, 1]], joint_pos=[env.spec.q_stand])
+    env.set_pose([0], base_pos=[env.terrain.boxes.centers[tall]], base_quat=[[0, 0, 0, 1]],
+                 joint_pos=[env.spec.q_stand])
     assert deepest_penetration(env) > 0.05
 
 

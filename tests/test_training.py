@@ -262,7 +262,8 @@ def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
         torch.testing.assert_close(ts_masses, ac.estimate_masses(x).detach(), rtol=1e-5, atol=1e-5)
     spec = json.loads((tmp_path / "export" / "policy.json").read_text())
     assert spec["joint_names"][0] == "FR_hip_joint" and len(spec["joint_names"]) == 12
-    assert spec["action"]["action_scale"] == cfg.env.action_scale == 1.0 and spec["timing"]["control_dt"] == pytest.approx(0.02)
+    assert (spec["action"]["action_scale"] == cfg.env.action_scale == 1.0
+            and spec["timing"]["control_dt"] == pytest.approx(0.02))
     assert sum(part["size"] for part in spec["observation"]["layout"]) == 42
     assert spec["history"]["length"] == 5 and "oldest first" in spec["history"]["frame_order"]
 
@@ -335,8 +336,8 @@ def test_penalty_curriculum_scales_exactly_the_motor_and_smoothness_terms():
 
 def test_learning_raises_the_upright_fraction():
     """PPO on the CPU for 100 iterations (128 worlds, flat, random fallen orientations with tilt up to 180 deg
-    from supine, 48-step episodes) ends more episodes upright (g_z <= SuccessCfg.upright_gravity_z) over its last 60 iterations
-    than the same setup with learning rate 0 does over 40, by more than three standard errors of the two
+    from supine, 48-step episodes) ends more episodes upright (g_z <= SuccessCfg.upright_gravity_z) over its last
+    60 iterations than the same setup with learning rate 0 does over 40, by more than three standard errors of the two
     binomial estimates (about 3,800 and 2,600 episodes). Mean reward is not used: it also rises when the
     policy merely shrinks its exploration noise."""
 
