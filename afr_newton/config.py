@@ -316,6 +316,15 @@ class SolverCfg:
     solver: str = "newton"
     integrator: str = "implicitfast"
     cone: str = "pyramidal"
+    # Divergence bounds (our choice). MuJoCo's solver can blow a world up to ~1e6 rad/s and ~1e5 m/s while
+    # every number is still finite; its next rewards are then ~-1e15 and poison the value function. A world
+    # whose joint speed, base speed or base angular speed passes these bounds is treated like a non-finite
+    # one: reset at once, counted in ``nonfinite_worlds`` and never fed to the learner. Healthy worlds under
+    # correlated exploration noise of std 3 on the full grid (CPU, 128 worlds x 350 steps) peak at 119
+    # rad/s, 4.7 m/s and 55 rad/s (p99.9; benchmarks/RESULTS.md, "Worlds that blow up while finite").
+    divergence_joint_speed: float = 500.0  # rad/s, any joint
+    divergence_base_speed: float = 50.0  # m/s
+    divergence_base_angular_speed: float = 500.0  # rad/s
 
 
 @dataclass
@@ -388,6 +397,11 @@ class EnvCfg:
         if not (isinstance(self.contacts.collision_interval, int) and self.contacts.collision_interval >= 1):
             raise ValueError(f"ContactCfg.collision_interval must be an integer >= 1 (substeps between "
                              f"collision passes), got {self.contacts.collision_interval!r}")
+        sv = self.solver
+        if not min(sv.divergence_joint_speed, sv.divergence_base_speed, sv.divergence_base_angular_speed) > 0:
+            raise ValueError("SolverCfg.divergence_joint_speed, divergence_base_speed and "
+                             "divergence_base_angular_speed must be > 0 (the speeds past which a world counts "
+                             "as diverged)")
         self.randomization.validate()
 
 

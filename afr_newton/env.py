@@ -8,7 +8,8 @@ Spec (the paper's Method and Experiments sections; issue 2's readings):
   around q_init), lowest point 0-5 cm above the terrain at a spawn point of the world's tile. Ends by
   **success** once stable standing (``SuccessCfg``) has held ``hold_steps`` = 100 consecutive steps, by
   **time-out** after ``episode_length`` = 350 steps (7 s at 50 Hz), or when the physics of the world
-  goes non-finite: such a world is reset at once and counted; no NaN reaches the returned tensors, its
+  diverges (a non-finite number, or a speed past ``SolverCfg``'s divergence bounds, a blow-up that is
+  still finite): such a world is reset at once and counted; no NaN reaches the returned tensors, its
   reward is 0 and ``info["nonfinite"]`` flags the step (the runner bootstraps it from the last good state,
   leaves it out of the episode statistics, and the curriculum keeps its level). Done worlds reset inside
   ``step``.
@@ -322,10 +323,11 @@ class FallRecoveryEnv:
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
 
     def _gather(self) -> None:
-        sc = self.scene
+        sc, sv = self.scene, self.cfg.solver
         self._launch(state.gather_robot_state_kernel, self.num_envs, [
             self.state_0.joint_q, self.state_0.joint_qd, self.policy_to_coord, self.policy_to_dof,
-            sc.coord_stride, sc.dof_stride,
+            sc.coord_stride, sc.dof_stride, sv.divergence_joint_speed, sv.divergence_base_speed,
+            sv.divergence_base_angular_speed,
             self.base_pos, self.base_quat, self.base_lin_vel, self.base_ang_vel, self.q, self.qd, self.nonfinite,
         ])
         self._launch(_yaw_kernel, self.num_envs, [self.base_quat, self.base_yaw])

@@ -230,6 +230,25 @@ def test_nonfinite_world_is_reset_and_counted(dr_env):
     assert torch.isfinite(obs).all()
 
 
+def test_world_that_blows_up_while_finite_is_reset_and_counted(dr_env):
+    """A joint kicked to 2000 rad/s makes MuJoCo's solver blow the world up to ~1e7 rad/s within one step
+    while every number stays finite (reward ~-2e10 before the divergence bounds). It must be reset and
+    counted like a non-finite world, its reward 0, and nothing of it passed on."""
+    env = dr_env
+    env.reset()
+    before = int(env.info["counters"][2])
+    qd = env.state_0.joint_qd.numpy()
+    qd[6 * env.scene.dof_stride + 8] = 2000.0
+    env.state_0.joint_qd.assign(qd)
+    obs, critic, r, done, info = env.step(torch.zeros(64, 12))
+    assert int(info["counters"][2]) == before + 1
+    assert bool(done[6]) and bool(info["nonfinite"][6]) and float(r[6]) == 0.0
+    assert int(info["episode_step"][6]) == 0
+    assert float(r.abs().max()) < 1.0 and float(obs.abs().max()) < 100.0
+    qd_after = env.state_0.joint_qd.numpy().reshape(64, -1)
+    assert np.abs(qd_after).max() < env.cfg.solver.divergence_joint_speed
+
+
 def test_undersized_contact_buffer_is_reported():
     cfg = flat_cfg(2)
     cfg.contacts = dataclasses.replace(cfg.contacts, per_world=1)
@@ -261,6 +280,10 @@ def test_bad_input_raises(dr_env):
     with pytest.raises(ValueError, match="min_feet_in_contact"):
         cfg = flat_cfg(2)
         cfg.success.min_feet_in_contact = 5
+        FallRecoveryEnv(cfg)
+    with pytest.raises(ValueError, match="divergence_joint_speed"):
+        cfg = flat_cfg(2)
+        cfg.solver.divergence_base_speed = 0.0
         FallRecoveryEnv(cfg)
     with pytest.raises(ValueError, match="shape"):
         dr_env.step(torch.zeros(3, 12))

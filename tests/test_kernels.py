@@ -7,7 +7,7 @@ import pytest
 import warp as wp
 
 from afr_newton.config import REWARD_TERMS, RewardWeights
-from afr_newton.kernels import actuation, height_map, observations, rewards, terminations
+from afr_newton.kernels import actuation, height_map, observations, rewards, state, terminations
 
 DEV = "cpu"
 RNG = np.random.default_rng(1234)
@@ -222,6 +222,57 @@ def test_process_actions_zeroes_and_counts_nonfinite():
     np.testing.assert_allclose(a1.numpy(), a0_before)
     np.testing.assert_allclose(a2.numpy(), a1_before)
     assert cnt.numpy().tolist() == [0, 1, 1, 0]
+
+
+# ------------------------------------------------------------------------------------------------
+# state gather and divergence
+# ------------------------------------------------------------------------------------------------
+
+
+def test_gather_robot_state_matches_numpy_and_flags_diverged_worlds():
+    n, nj = 10, 12
+    cs, ds = 7 + nj + 2, 6 + nj + 1  # strides with spare coordinates, as a scene with more than the robot has
+    perm = RNG.permutation(nj)
+    joint_q = RNG.normal(size=(n, cs)).astype(np.float32)
+    joint_qd = RNG.normal(scale=5.0, size=(n, ds)).astype(np.float32)
+    bounds = (500.0, 50.0, 500.0)  # joint speed [rad/s], base speed [m/s], base angular speed [rad/s]
+    joint_q[1, 7 + perm[4]] = np.nan  # a non-finite joint position
+    joint_qd[2, 6 + perm[7]] = -600.0  # a joint past the speed bound, still finite
+    joint_qd[3, 0:3] = [40.0, 30.0, 5.0]  # 50.2 m/s
+    joint_qd[4, 3:6] = [0.0, 400.0, -320.0]  # 512 rad/s
+    joint_qd[5, 6 + perm[0]] = 499.0  # just under every bound: healthy
+    joint_qd[5, 0:3] = [0.0, 49.0, 0.0]
+    joint_q[6, 3] = np.inf  # the base orientation
+    joint_qd[7, 6 + ds - 7] = 1e9  # a coordinate outside the robot: not checked
+    outs = [wp.zeros(n, dtype=wp.vec3, device=DEV), wp.zeros(n, dtype=wp.quat, device=DEV),
+            wp.zeros(n, dtype=wp.vec3, device=DEV), wp.zeros(n, dtype=wp.vec3, device=DEV),
+            wp.zeros((n, nj), dtype=float, device=DEV), wp.zeros((n, nj), dtype=float, device=DEV),
+            wp.full(n, 7, dtype=int, device=DEV)]
+    wp.launch(state.gather_robot_state_kernel, dim=n, device=DEV, inputs=[
+        wpa(joint_q.ravel()), wpa(joint_qd.ravel()), wp.array(7 + perm, dtype=int, device=DEV),
+        wp.array(6 + perm, dtype=int, device=DEV), cs, ds, *bounds, *outs])
+    pos, quat, v, omega, q, qd, bad = (o.numpy() for o in outs)
+
+    q_ref, qd_ref = joint_q[:, 7 + perm], joint_qd[:, 6 + perm]
+    bad_ref = (~np.isfinite(joint_q[:, :7]).all(1) | ~np.isfinite(joint_qd[:, :6]).all(1)
+               | ~np.isfinite(q_ref).all(1) | ~np.isfinite(qd_ref).all(1)
+               | (np.abs(qd_ref) > bounds[0]).any(1)
+               | (np.linalg.norm(joint_qd[:, 0:3], axis=1) > bounds[1])
+               | (np.linalg.norm(joint_qd[:, 3:6], axis=1) > bounds[2]))
+    assert bad_ref.tolist() == [False, True, True, True, True, False, True, False, False, False]
+    assert bad.tolist() == bad_ref.astype(int).tolist()
+    ok = ~bad_ref
+    quat_ref = joint_q[ok, 3:7] / np.linalg.norm(joint_q[ok, 3:7], axis=1, keepdims=True)
+    np.testing.assert_allclose(pos[ok], joint_q[ok, 0:3])
+    np.testing.assert_allclose(quat[ok], quat_ref, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(v[ok], joint_qd[ok, 0:3])
+    np.testing.assert_allclose(omega[ok], joint_qd[ok, 3:6])
+    np.testing.assert_allclose(q[ok], q_ref[ok])
+    np.testing.assert_allclose(qd[ok], qd_ref[ok])
+    # a diverged world gets the upright placeholder: no number of it is passed on
+    assert np.all(pos[bad_ref] == 0) and np.all(v[bad_ref] == 0) and np.all(omega[bad_ref] == 0)
+    assert np.all(q[bad_ref] == 0) and np.all(qd[bad_ref] == 0)
+    np.testing.assert_array_equal(quat[bad_ref], np.tile([0.0, 0.0, 0.0, 1.0], (bad_ref.sum(), 1)))
 
 
 # ------------------------------------------------------------------------------------------------

@@ -11,6 +11,9 @@ def gather_robot_state_kernel(
     policy_to_dof: wp.array[int],
     coord_stride: int,
     dof_stride: int,
+    max_joint_speed: float,
+    max_base_speed: float,
+    max_base_angular_speed: float,
     # outputs
     base_pos: wp.array[wp.vec3],
     base_quat: wp.array[wp.quat],
@@ -21,8 +24,10 @@ def gather_robot_state_kernel(
     nonfinite: wp.array[int],
 ):
     """Per world: base position [m], orientation (xyzw), world-frame linear [m/s] and angular [rad/s]
-    velocity, joint positions [rad] and velocities [rad/s] in policy order. A world whose state holds a
-    non-finite number gets ``nonfinite = 1`` and a harmless upright placeholder (never fed onward)."""
+    velocity, joint positions [rad] and velocities [rad/s] in policy order. A world that has diverged gets
+    ``nonfinite = 1`` and a harmless upright placeholder (never fed onward): its state holds a non-finite
+    number, or a joint speed, base speed or base angular speed past ``max_joint_speed`` [rad/s],
+    ``max_base_speed`` [m/s] or ``max_base_angular_speed`` [rad/s] (a solver blow-up that is still finite)."""
     w = wp.tid()
     c0 = w * coord_stride
     d0 = w * dof_stride
@@ -34,7 +39,15 @@ def gather_robot_state_kernel(
         if not wp.isfinite(joint_qd[d0 + k]):
             ok = False
     for j in range(q.shape[1]):
-        if not (wp.isfinite(joint_q[c0 + policy_to_coord[j]]) and wp.isfinite(joint_qd[d0 + policy_to_dof[j]])):
+        qd_j = joint_qd[d0 + policy_to_dof[j]]
+        if not (wp.isfinite(joint_q[c0 + policy_to_coord[j]]) and wp.isfinite(qd_j)):
+            ok = False
+        elif wp.abs(qd_j) > max_joint_speed:
+            ok = False
+    if ok:
+        v = wp.vec3(joint_qd[d0 + 0], joint_qd[d0 + 1], joint_qd[d0 + 2])
+        omega = wp.vec3(joint_qd[d0 + 3], joint_qd[d0 + 4], joint_qd[d0 + 5])
+        if wp.length(v) > max_base_speed or wp.length(omega) > max_base_angular_speed:
             ok = False
     if not ok:
         nonfinite[w] = 1
