@@ -9,10 +9,13 @@ Noise kinds:
   hold:K     one draw held for K steps (a reference: piecewise-constant poses).
 Prints, per noise kind and std, how far from supine the worlds got (the lowest g_z of the episode: +1 is
 supine, 0 on the side, -1 upright), how many passed the side (g_z < 0) and came within 26 degrees of
-upright (g_z < -0.9), and what that exploration costs per step in the Table I penalties.
+upright (g_z < -0.9), what that exploration costs per step in the Table I penalties, how fast the
+worlds move (p99.9 and maximum over world-steps of the fastest joint, the base speed and the base angular
+speed, against ``SolverCfg``'s divergence bounds) and how many worlds diverged and were reset.
 
     python benchmarks/exploration.py --num-envs 64 --std 1 2 --noise white ar1:0.8 hold:5
     python benchmarks/exploration.py --num-envs 64 --std 1 --noise white ar1:0.8 --set env.action_scale=1.0
+    python benchmarks/exploration.py --num-envs 128 --terrain all --std 1 3 --noise ar1:0.8   # speeds, blow-ups
 """
 
 from __future__ import annotations
@@ -71,9 +74,13 @@ def main() -> None:
     penalty_cols = [REWARD_TERMS.index(k) for k in PENALTY_CURRICULUM_TERMS]
     print(f"{n} worlds, terrain {args.terrain}, action scale {cfg.env.action_scale}, {steps} steps from supine, "
           f"device {args.device}")
+    sv = cfg.env.solver
+    print(f"divergence bounds: joint {sv.divergence_joint_speed:g} rad/s, base {sv.divergence_base_speed:g} m/s, "
+          f"base angular {sv.divergence_base_angular_speed:g} rad/s")
     print("| noise | std | lowest g_z per world: 10 / 50 / 90 % | passed the side (g_z < 0) | within 26 deg of upright "
-          "(g_z < -0.9) | motion penalties per step | all Table I terms per step |")
-    print("|---|---|---|---|---|---|---|")
+          "(g_z < -0.9) | motion penalties per step | all Table I terms per step | fastest joint [rad/s], "
+          "p99.9 / max | base speed [m/s] | base angular speed [rad/s] | diverged worlds |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for kind in args.noise:
         for std in args.std:
             torch.manual_seed(args.seed)
@@ -83,9 +90,15 @@ def main() -> None:
             running = np.ones(n, dtype=bool)
             motion = total = 0.0
             alive_steps = 0
+            speeds = ([], [], [])  # per world-step of a running world: fastest joint, base, base angular
+            diverged = int(env.check_health()["nonfinite_worlds"])
             for t in range(steps):
                 _, _, _, done, info = env.step(std * draw(t))
                 d = done.cpu().numpy().astype(bool)
+                live = running & ~d
+                speeds[0].append(np.abs(env.qd.numpy()[live]).max(axis=1))
+                speeds[1].append(np.linalg.norm(env.base_lin_vel.numpy()[live], axis=1))
+                speeds[2].append(np.linalg.norm(env.base_ang_vel.numpy()[live], axis=1))
                 gz = np.where(d, info["terminal_gravity"][:, 2].cpu().numpy(), info["gravity"][:, 2].cpu().numpy())
                 lowest = np.where(running, np.minimum(lowest, gz), lowest)
                 terms = info["reward_terms"].cpu().numpy()[running]
@@ -94,9 +107,12 @@ def main() -> None:
                 alive_steps += int(running.sum())
                 running &= ~d
             q10, q50, q90 = np.percentile(lowest, [10, 50, 90])
+            peaks = " | ".join(f"{np.percentile(x, 99.9):.1f} / {x.max():.1f}"
+                               for x in (np.concatenate(s_) for s_ in speeds))
+            diverged = int(env.check_health()["nonfinite_worlds"]) - diverged
             print(f"| {kind} | {std:g} | {q10:+.2f} / {q50:+.2f} / {q90:+.2f} | {(lowest < 0).sum()} of {n} | "
-                  f"{(lowest < -0.9).sum()} of {n} | {motion / alive_steps:+.3f} | {total / alive_steps:+.3f} |",
-                  flush=True)
+                  f"{(lowest < -0.9).sum()} of {n} | {motion / alive_steps:+.3f} | {total / alive_steps:+.3f} | "
+                  f"{peaks} | {diverged} |", flush=True)
 
 
 if __name__ == "__main__":
