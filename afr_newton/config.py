@@ -488,6 +488,12 @@ class PPOCfg:
     # robots onto their side with 0.8 against 15 with white noise, at half the motion penalty; the CPU
     # A/B learned to roll over with 0.8 and not with 0 (benchmarks/RESULTS.md, "Rolling over from supine").
     noise_correlation: float = 0.8
+    # Iterations over which noise_correlation falls linearly to 0 (white noise); 0 keeps it constant. Not in
+    # the paper. A 256-world CPU run rolled over from supine by iteration 90 and then, with beta 0.8, its
+    # action std rose from 0.7 to 1.8 by iteration 225 and its worlds fell over again; resumed at
+    # iteration 150 with white noise the std stayed at 0.67-0.82 and every episode ended upright
+    # (benchmarks/RESULTS.md, "Worlds that blow up while finite").
+    noise_correlation_decay: int = 0
 
     def validate(self) -> None:
         if self.matmul_precision not in MATMUL_PRECISIONS:
@@ -496,6 +502,9 @@ class PPOCfg:
         if not 0.0 <= self.noise_correlation < 1.0:
             raise ValueError(f"PPOCfg.noise_correlation must be in [0, 1) (0: white noise), "
                              f"got {self.noise_correlation}")
+        if not (isinstance(self.noise_correlation_decay, int) and self.noise_correlation_decay >= 0):
+            raise ValueError(f"PPOCfg.noise_correlation_decay must be an integer >= 0 (iterations; 0: constant), "
+                             f"got {self.noise_correlation_decay!r}")
         if self.num_steps_per_env < 1 or self.num_mini_batches < 1 or self.num_learning_epochs < 1:
             raise ValueError("PPOCfg: num_steps_per_env, num_mini_batches, num_learning_epochs must be >= 1")
         if self.schedule not in ("adaptive", "fixed"):

@@ -29,16 +29,29 @@ class CorrelatedNoise:
     covers them."""
 
     def __init__(self, num_envs: int, num_actions: int, beta: float, device):
+        self.eps = torch.randn(num_envs, num_actions, device=device)
+        # beta and sqrt(1 - beta^2) live on the device, so a recorded rollout graph reads the current ones
+        self._beta = torch.zeros((), device=device)
+        self._innovation = torch.zeros((), device=device)
+        self.set_beta(beta)
+
+    @property
+    def beta(self) -> float:
+        return self._beta_value
+
+    def set_beta(self, beta: float) -> None:
+        """Change the correlation from the next ``step`` on (``PPOCfg.noise_correlation_decay``); eps_t
+        stays N(0, 1) for any beta, and beta = 0 is white noise."""
         if not 0.0 <= beta < 1.0:
             raise ValueError(f"noise correlation beta must be in [0, 1), got {beta}; 0 is white noise")
-        self.beta = float(beta)
-        self.innovation = math.sqrt(1.0 - self.beta * self.beta)
-        self.eps = torch.randn(num_envs, num_actions, device=device)
+        self._beta_value = float(beta)
+        self._beta.fill_(self._beta_value)
+        self._innovation.fill_(math.sqrt(1.0 - self._beta_value * self._beta_value))
 
     def step(self) -> torch.Tensor:
         """Advance every world's process by one policy step and return eps_t (N, A) (a view, updated in
         place by the next call)."""
-        self.eps.mul_(self.beta).add_(torch.randn_like(self.eps), alpha=self.innovation)
+        self.eps.mul_(self._beta).addcmul_(torch.randn_like(self.eps), self._innovation)
         return self.eps
 
     def restart(self, dones: torch.Tensor) -> None:
@@ -62,6 +75,8 @@ class WhiteNoise:
     itself (``Normal.rsample``, on torch's RNG stream, as rsl_rl does); ``restart`` has nothing to restart
     and a checkpoint holds no entry for it (``state_dict()`` is None)."""
 
+    beta = 0.0
+
     def step(self) -> None:
         return None
 
@@ -73,6 +88,14 @@ class WhiteNoise:
 
     def load_state_dict(self, data: dict) -> None:
         pass
+
+
+def noise_correlation_at(iteration: int, beta: float, decay_iterations: int) -> float:
+    """beta of ``PPOCfg.noise_correlation`` at a training iteration: constant for ``decay_iterations`` = 0,
+    else falling linearly to 0 (white noise) at iteration ``decay_iterations`` and 0 after it."""
+    if decay_iterations <= 0:
+        return beta
+    return beta * max(0.0, 1.0 - iteration / decay_iterations)
 
 
 def exploration_noise(num_envs: int, num_actions: int, beta: float, device) -> CorrelatedNoise | WhiteNoise:

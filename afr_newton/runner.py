@@ -18,7 +18,7 @@ import torch
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import REWARD_TERMS, TrainCfg, to_dict, train_cfg_from_dict
-from .exploration import exploration_noise
+from .exploration import exploration_noise, noise_correlation_at
 from .networks import ActorCritic
 from .ppo import PPO
 from .storage import RolloutStorage
@@ -227,12 +227,15 @@ class OnPolicyRunner:
         ``save_interval``."""
         every = checkpoint_every or self.cfg.save_interval
         end = self.iteration + iterations
-        rp = self.cfg.env.reward_params
+        rp, ppo = self.cfg.env.reward_params, self.cfg.ppo
         while self.iteration < end:
             t0 = time.perf_counter()
             if rp.penalty_curriculum_start < 1.0:
                 self.env.set_penalty_scale(penalty_scale(self.iteration, rp.penalty_curriculum_start,
                                                          rp.penalty_curriculum_rate))
+            if ppo.noise_correlation > 0.0 and ppo.noise_correlation_decay > 0:
+                self.noise.set_beta(noise_correlation_at(self.iteration, ppo.noise_correlation,
+                                                         ppo.noise_correlation_decay))
             self.stats.clear()
             self.rollout()
             # read the device counters once per rollout, before learning from it: an overflow raises here
@@ -287,6 +290,7 @@ class OnPolicyRunner:
         for k, name in enumerate(self.env.terrain.types):
             row[f"level/{name}"] = float(lv[k] / max(lv[nt + k], 1.0))
         row["penalty_scale"] = self.env.penalty_scale
+        row["noise_correlation"] = self.noise.beta
         row["steps_per_s"] = steps * self.world_size / max(t2 - t0, 1e-9)
         row["collection_s"] = t1 - t0
         row["learning_s"] = t2 - t1

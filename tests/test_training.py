@@ -11,6 +11,7 @@ from conftest import flat_cfg
 from afr_newton.checkpoint import CheckpointError, load_checkpoint
 from afr_newton.config import PENALTY_CURRICULUM_TERMS, REWARD_TERMS, TrainCfg
 from afr_newton.env import FallRecoveryEnv
+from afr_newton.exploration import noise_correlation_at
 from afr_newton.runner import EpisodeStats, OnPolicyRunner, penalty_scale
 
 
@@ -191,6 +192,34 @@ def test_rollout_noise_has_the_configured_step_to_step_correlation(beta, small_e
         other = OnPolicyRunner(small_env, cfg)
         other.load(path)
         torch.testing.assert_close(other.noise.eps, runner.noise.eps, rtol=0, atol=0)
+
+
+def test_noise_correlation_decays_to_white_noise_over_the_configured_iterations(small_env):
+    """PPOCfg.noise_correlation_decay: beta falls linearly from noise_correlation to 0 at that iteration
+    (and stays 0), the rollout's noise correlates by the current beta, and progress rows log it."""
+    cfg = small_train_cfg(steps=24)
+    cfg.ppo.noise_correlation, cfg.ppo.noise_correlation_decay = 0.8, 4
+    runner = OnPolicyRunner(small_env, cfg)
+
+    def rollout_correlation():
+        runner.rollout()
+        st = runner.storage
+        eps = (st.actions - st.mu) / st.sigma
+        same_episode = (1.0 - st.dones[:-1]).unsqueeze(-1).expand_as(eps[1:]).bool()
+        corr = (eps[1:] * eps[:-1])[same_episode].mean().item()
+        st.clear()
+        return corr
+
+    seen = {}
+    for start in (2, 7):
+        runner.iteration = start
+        runner.learn(1)
+        seen[start] = (runner.history_log[-1]["noise_correlation"], runner.noise.beta, rollout_correlation())
+    assert seen[2][:2] == (pytest.approx(0.4), pytest.approx(0.4)) and abs(seen[2][2] - 0.4) < 0.12, seen
+    assert seen[7][:2] == (0.0, 0.0) and abs(seen[7][2]) < 0.12, seen
+    assert noise_correlation_at(0, 0.8, 4) == 0.8 and noise_correlation_at(3, 0.8, 0) == 0.8
+    with pytest.raises(ValueError, match="noise_correlation_decay"):
+        dataclasses.replace(cfg.ppo, noise_correlation_decay=-1).validate()
 
 
 def test_rollout_stores_what_a_plain_step_loop_stores(small_env):
