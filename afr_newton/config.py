@@ -489,11 +489,11 @@ class PPOCfg:
     # A/B learned to roll over with 0.8 and not with 0 (benchmarks/RESULTS.md, "Rolling over from supine").
     noise_correlation: float = 0.8
     # Iterations over which noise_correlation falls linearly to 0 (white noise); 0 keeps it constant. Not in
-    # the paper. A 256-world CPU run rolled over from supine by iteration 90 and then, with beta 0.8, its
-    # action std rose from 0.7 to 1.8 by iteration 225 and its worlds fell over again; resumed at
-    # iteration 150 with white noise the std stayed at 0.67-0.82 and every episode ended upright
-    # (benchmarks/RESULTS.md, "Worlds that blow up while finite").
-    noise_correlation_decay: int = 0
+    # the paper. A 256-world CPU run rolled over from supine by iteration 90 and then, with beta 0.8 kept,
+    # its action std rose from 0.7 to 2.3 by iteration 300 and its mean policy ended 2 % of 64 supine starts
+    # upright; with white noise from iteration 150 on, 100 %; with this decay from the start (200), 100 %
+    # too, at std 0.41 (benchmarks/RESULTS.md, "Correlated noise after the roll-over").
+    noise_correlation_decay: int = 200
 
     def validate(self) -> None:
         if self.matmul_precision not in MATMUL_PRECISIONS:
@@ -579,11 +579,12 @@ def to_dict(cfg) -> dict:
 
 
 #: Fields added after checkpoints were first written, with the value that keeps such a checkpoint's run
-#: behaving as it did (its saved config has no entry for them): new rigid-body draws at every reset, and
-#: white exploration noise.
+#: behaving as it did (its saved config has no entry for them): new rigid-body draws at every reset,
+#: white exploration noise, and a noise correlation that stays constant.
 ADDED_LATER: dict[tuple[type, str], object] = {
     (DomainRandomization, "rigid_body_interval"): 1,
     (PPOCfg, "noise_correlation"): 0.0,
+    (PPOCfg, "noise_correlation_decay"): 0,
     (TerrainCfg, "curriculum_promotion"): "success",
     (PPOCfg, "matmul_precision"): "highest",
 }

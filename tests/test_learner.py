@@ -537,19 +537,23 @@ def test_mini_batches_cover_every_sample_once_per_epoch():
 
 
 def test_a_config_saved_before_later_fields_existed_loads_with_their_old_behaviour():
-    """rigid_body_interval (then: draws at every reset) and noise_correlation (then: white noise)."""
+    """rigid_body_interval (then: draws at every reset), noise_correlation (then: white noise) and
+    noise_correlation_decay (then: constant)."""
     from afr_newton.config import TrainCfg, to_dict, train_cfg_from_dict
 
     data = to_dict(TrainCfg())
     loaded = train_cfg_from_dict(data)
     assert loaded.env.randomization.rigid_body_interval == 24 and loaded.ppo.noise_correlation == 0.8
+    assert loaded.ppo.noise_correlation_decay == 200
     del data["env"]["randomization"]["rigid_body_interval"]
     del data["ppo"]["noise_correlation"]
+    del data["ppo"]["noise_correlation_decay"]
     data["ppo"]["matmul_precision"] = "high"
     assert train_cfg_from_dict(data).ppo.matmul_precision == "high"
     del data["ppo"]["matmul_precision"]
     loaded = train_cfg_from_dict(data)
     assert loaded.env.randomization.rigid_body_interval == 1 and loaded.ppo.noise_correlation == 0.0
+    assert loaded.ppo.noise_correlation_decay == 0
     assert loaded.ppo.matmul_precision == "highest"  # full float32, as before the field existed
 
 
