@@ -17,20 +17,22 @@ from afr_newton import quiet_warp
 
 quiet_warp()
 
+from afr_newton.checkpoint import load_checkpoint  # noqa: E402
 from afr_newton.config import CURRICULUM_PROMOTION  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.evaluate import load_policy  # noqa: E402
-from afr_newton.exploration import exploration_noise  # noqa: E402
+from afr_newton.exploration import exploration_noise, noise_correlation_at  # noqa: E402
 
 
-def drift(ac, train_cfg, rule: str, *, terrain: str, num_envs: int, steps: int, seed: int, device: str) -> dict:
+def drift(ac, train_cfg, rule: str, *, terrain: str, num_envs: int, steps: int, seed: int, device: str,
+          beta: float) -> dict:
     env_cfg = dataclasses.replace(train_cfg.env, num_envs=num_envs, device=device, seed=seed,
                                   use_cuda_graph=device.startswith("cuda"))
     env_cfg.terrain = dataclasses.replace(env_cfg.terrain, types=(terrain,), curriculum=True,
                                           curriculum_promotion=rule)
     env = FallRecoveryEnv(env_cfg)
     env.reset()
-    noise = exploration_noise(num_envs, env.num_actions, train_cfg.ppo.noise_correlation, env.torch_device)
+    noise = exploration_noise(num_envs, env.num_actions, beta, env.torch_device)
     _, hist, _ = env.get_observations()
     start = env.info["levels"].float().mean().item()
     out = {"episodes": 0, "successes": 0, "up": 0, "down": 0}
@@ -62,13 +64,16 @@ def main() -> None:
     if args.num_envs < 1 or args.steps < 1:
         raise SystemExit(f"--num-envs and --steps must be >= 1, got {args.num_envs} and {args.steps}")
     ac, cfg = load_policy(args.checkpoint, device=args.device)
+    # the correlation the run's noise had at this checkpoint's iteration (PPOCfg.noise_correlation_decay)
+    beta = noise_correlation_at(int(load_checkpoint(args.checkpoint)["iteration"]), cfg.ppo.noise_correlation,
+                                cfg.ppo.noise_correlation_decay)
     print(f"{args.checkpoint}: terrain {args.terrain}, {args.num_envs} worlds, {args.steps} steps, sampled actions "
-          f"(noise correlation {cfg.ppo.noise_correlation})")
+          f"(noise correlation {beta:g})")
     print("| promotion rule | episodes | successes | level up | level down | mean level start -> end |")
     print("|---|---|---|---|---|---|")
     for rule in CURRICULUM_PROMOTION:
         r = drift(ac, cfg, rule, terrain=args.terrain, num_envs=args.num_envs, steps=args.steps, seed=args.seed,
-                  device=args.device)
+                  device=args.device, beta=beta)
         print(f"| {rule} | {r['episodes']} | {r['successes']} | {r['up']} | {r['down']} | "
               f"{r['start_level']:.2f} -> {r['end_level']:.2f} |")
 
