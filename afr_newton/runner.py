@@ -413,5 +413,13 @@ def config_from_checkpoint(path) -> TrainCfg:
     return train_cfg_from_dict(load_checkpoint(path)["config"])
 
 
+def noise_correlation_of_checkpoint(path) -> float:
+    """The exploration noise's correlation beta that training drew with at a checkpoint's iteration
+    (``PPOCfg.noise_correlation``, ``noise_correlation_decay``), for rollouts under the training noise."""
+    data = load_checkpoint(path)
+    ppo = train_cfg_from_dict(data["config"]).ppo
+    return noise_correlation_at(int(data["iteration"]), ppo.noise_correlation, ppo.noise_correlation_decay)
+
+
 def replace_env_cfg(cfg: TrainCfg, **changes) -> TrainCfg:
     return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, **changes))

@@ -17,11 +17,11 @@ from afr_newton import quiet_warp
 
 quiet_warp()
 
-from afr_newton.checkpoint import load_checkpoint  # noqa: E402
 from afr_newton.config import CURRICULUM_PROMOTION  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.evaluate import load_policy  # noqa: E402
-from afr_newton.exploration import exploration_noise, noise_correlation_at  # noqa: E402
+from afr_newton.exploration import exploration_noise  # noqa: E402
+from afr_newton.runner import noise_correlation_of_checkpoint  # noqa: E402
 
 
 def drift(ac, train_cfg, rule: str, *, terrain: str, num_envs: int, steps: int, seed: int, device: str,
@@ -64,9 +64,7 @@ def main() -> None:
     if args.num_envs < 1 or args.steps < 1:
         raise SystemExit(f"--num-envs and --steps must be >= 1, got {args.num_envs} and {args.steps}")
     ac, cfg = load_policy(args.checkpoint, device=args.device)
-    # the correlation the run's noise had at this checkpoint's iteration (PPOCfg.noise_correlation_decay)
-    beta = noise_correlation_at(int(load_checkpoint(args.checkpoint)["iteration"]), cfg.ppo.noise_correlation,
-                                cfg.ppo.noise_correlation_decay)
+    beta = noise_correlation_of_checkpoint(args.checkpoint)  # the training noise's, at its iteration
     print(f"{args.checkpoint}: terrain {args.terrain}, {args.num_envs} worlds, {args.steps} steps, sampled actions "
           f"(noise correlation {beta:g})")
     print("| promotion rule | episodes | successes | level up | level down | mean level start -> end |")

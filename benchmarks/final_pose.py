@@ -27,10 +27,10 @@ from afr_newton import quiet_warp
 
 quiet_warp()
 
-from afr_newton.checkpoint import load_checkpoint  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.evaluate import evaluation_env_cfg, load_policy, run_episodes  # noqa: E402
-from afr_newton.exploration import exploration_noise, noise_correlation_at  # noqa: E402
+from afr_newton.exploration import exploration_noise  # noqa: E402
+from afr_newton.runner import noise_correlation_of_checkpoint  # noqa: E402
 
 
 def main() -> None:
@@ -54,9 +54,7 @@ def main() -> None:
     n = env.num_envs
     policy, actions = ac.act_inference, "mean actions"
     if args.sample:
-        # the correlation the run's noise had at this checkpoint's iteration (PPOCfg.noise_correlation_decay)
-        beta = noise_correlation_at(int(load_checkpoint(args.checkpoint)["iteration"]), cfg.ppo.noise_correlation,
-                                    cfg.ppo.noise_correlation_decay)
+        beta = noise_correlation_of_checkpoint(args.checkpoint)  # the training noise's, at its iteration
         noise = exploration_noise(n, env.num_actions, beta, env.torch_device)
 
         def policy(hist):

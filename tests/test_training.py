@@ -12,7 +12,7 @@ from afr_newton.checkpoint import CheckpointError, load_checkpoint
 from afr_newton.config import PENALTY_CURRICULUM_TERMS, REWARD_TERMS, TrainCfg
 from afr_newton.env import FallRecoveryEnv
 from afr_newton.exploration import noise_correlation_at
-from afr_newton.runner import EpisodeStats, OnPolicyRunner, penalty_scale
+from afr_newton.runner import EpisodeStats, OnPolicyRunner, noise_correlation_of_checkpoint, penalty_scale
 
 
 def small_train_cfg(num_envs=8, steps=8, variant="afr") -> TrainCfg:
@@ -194,9 +194,10 @@ def test_rollout_noise_has_the_configured_step_to_step_correlation(beta, small_e
         torch.testing.assert_close(other.noise.eps, runner.noise.eps, rtol=0, atol=0)
 
 
-def test_noise_correlation_decays_to_white_noise_over_the_configured_iterations(small_env):
+def test_noise_correlation_decays_to_white_noise_over_the_configured_iterations(small_env, tmp_path):
     """PPOCfg.noise_correlation_decay: beta falls linearly from noise_correlation to 0 at that iteration
-    (and stays 0), the rollout's noise correlates by the current beta, and progress rows log it."""
+    (and stays 0), the rollout's noise correlates by the current beta, progress rows log it, and a
+    checkpoint tells the beta of its iteration."""
     cfg = small_train_cfg(steps=24)
     cfg.ppo.noise_correlation, cfg.ppo.noise_correlation_decay = 0.8, 4
     runner = OnPolicyRunner(small_env, cfg)
@@ -215,6 +216,9 @@ def test_noise_correlation_decays_to_white_noise_over_the_configured_iterations(
         runner.iteration = start
         runner.learn(1)
         seen[start] = (runner.history_log[-1]["noise_correlation"], runner.noise.beta, rollout_correlation())
+        # the checkpoint is of iteration start + 1: beta 0.8 x (1 - 3 / 4) = 0.2, and 0 after iteration 4
+        saved_beta = noise_correlation_of_checkpoint(runner.save(tmp_path / f"m{start}.pt"))
+        assert saved_beta == pytest.approx({2: 0.2, 7: 0.0}[start])
     assert seen[2][:2] == (pytest.approx(0.4), pytest.approx(0.4)) and abs(seen[2][2] - 0.4) < 0.12, seen
     assert seen[7][:2] == (0.0, 0.0) and abs(seen[7][2]) < 0.12, seen
     assert noise_correlation_at(0, 0.8, 4) == 0.8 and noise_correlation_at(3, 0.8, 0) == 0.8
