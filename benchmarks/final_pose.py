@@ -88,7 +88,8 @@ def main() -> None:
         pose["feet"] = env.foot_contact.numpy().sum(axis=1)[r]
         pose["trunk"] = env.trunk_contact.numpy()[r]
         pose["v"] = np.linalg.norm(env.base_lin_vel.numpy()[r], axis=1)
-        pose["w"] = np.linalg.norm(env.base_ang_vel.numpy()[r], axis=1)
+        pose["w_xyz"] = env.base_ang_vel.numpy()[r]  # world frame
+        pose["w"] = np.linalg.norm(pose["w_xyz"], axis=1)
         pose["q"] = env.obs.numpy()[r, 6:18] / env.cfg.obs_scales.dof_pos + q_init  # o_t holds (q - q_init) * scale
         d2 = ((pose["q"] - q_stand) ** 2).sum(axis=1)
         print(f"| {t + 1} | {int(r.sum())} | {pct(pose['h'])} | {pct(pose['gz'])} | {pct(pose['feet'])} | "
@@ -100,6 +101,8 @@ def main() -> None:
           + (f", recovery time {np.mean(rt):.2f} s" if len(rt) else ""))
     if pose:
         print("mean q - q_stand at the last step [rad]:", np.round((pose["q"] - q_stand).mean(axis=0), 2).tolist())
+        print("median |base angular velocity| at the last step, world x / y / z [rad/s]:",
+              " / ".join(f"{v:.2f}" for v in np.median(np.abs(pose["w_xyz"]), axis=0)))
         fails = {"height": pose["h"] < sc.min_height_fraction, "g_z": pose["gz"] > sc.max_gravity_z,
                  "feet": pose["feet"] < sc.min_feet_in_contact, "trunk": pose["trunk"] != 0,
                  "speed": pose["v"] >= sc.max_lin_speed, "angular speed": pose["w"] >= sc.max_ang_speed}
