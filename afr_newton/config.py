@@ -494,6 +494,11 @@ class PPOCfg:
     # upright; with white noise from iteration 150 on, 100 %; with this decay from the start (200), 100 %
     # too, at std 0.41 (benchmarks/RESULTS.md, "Correlated noise after the roll-over").
     noise_correlation_decay: int = 200
+    # Weight of the mirror (symmetry) loss, afr_newton/symmetry.py: the mean squared gap between the
+    # policy's mean action for the left-right mirrored observation history and the mirror of its mean
+    # action for the original (Mittal et al. 2024; rsl_rl's "mirror loss"). Not in the paper; 0 (off)
+    # keeps the paper's PPO.
+    symmetry_loss_coef: float = 0.0
 
     def validate(self) -> None:
         if self.matmul_precision not in MATMUL_PRECISIONS:
@@ -513,6 +518,8 @@ class PPOCfg:
             raise ValueError("PPOCfg.gamma must be in (0, 1] and lam in [0, 1]")
         if self.learning_rate < 0.0:
             raise ValueError("PPOCfg.learning_rate must be >= 0")
+        if not self.symmetry_loss_coef >= 0.0:
+            raise ValueError(f"PPOCfg.symmetry_loss_coef must be >= 0 (0: off), got {self.symmetry_loss_coef}")
 
 
 @dataclass

@@ -54,12 +54,25 @@ class TrainLogger:
             atomic_write(self.csv_path, lambda f: csv.writer(f).writerows([header, *keep]), mode="w", newline="")
         return header
 
+    def _widen_csv(self, new_fields: list[str]) -> None:
+        """Append columns that a resumed run logs and its first run did not (e.g. a loss switched on by
+        ``--set``); earlier rows get empty cells. Rewritten atomically."""
+        from .checkpoint import atomic_write
+
+        with open(self.csv_path, newline="") as f:
+            rows = list(csv.reader(f))
+        self._fields = [*self._fields, *new_fields]
+        body = [r + [""] * len(new_fields) for r in rows[1:]]
+        atomic_write(self.csv_path, lambda f: csv.writer(f).writerows([self._fields, *body]), mode="w", newline="")
+
     def log(self, iteration: int, scalars: dict[str, float]) -> None:
         row = {"iteration": iteration, **scalars}
         if self._fields is None:
             self._fields = list(row.keys())
             with open(self.csv_path, "w", newline="") as f:
                 csv.writer(f).writerow(self._fields)
+        elif any(k not in self._fields for k in row):
+            self._widen_csv([k for k in row if k not in self._fields])
         with open(self.csv_path, "a", newline="") as f:
             csv.writer(f).writerow([row.get(k, "") for k in self._fields])
         if self.tb is not None:

@@ -20,6 +20,7 @@ from torch import nn
 from afr_newton.config import PPOCfg
 from afr_newton.networks import ActorCritic
 from afr_newton.storage import MiniBatch, RolloutStorage
+from afr_newton.symmetry import Mirror
 
 #: Bounds and factor of the KL-adaptive schedule (rsl_rl convention; PPOCfg has no fields for them).
 ADAPTIVE_LR_MIN: float = 1.0e-5
@@ -96,9 +97,13 @@ class PPO:
 
     def __init__(self, actor_critic: ActorCritic, cfg: PPOCfg, device: torch.device | str = "cpu", *,
                  reduce_gradients: GradientReducer | None = None, reduce_scalar: ScalarReducer | None = None,
-                 generator: torch.Generator | None = None) -> None:
-        """``generator`` (on ``device``) drives the mini-batch permutations; None uses torch's default."""
+                 generator: torch.Generator | None = None, mirror: Mirror | None = None) -> None:
+        """``generator`` (on ``device``) drives the mini-batch permutations; None uses torch's default.
+        ``mirror`` (the robot's ``symmetry.Mirror``) is needed when ``cfg.symmetry_loss_coef`` > 0."""
         cfg.validate()
+        if cfg.symmetry_loss_coef > 0.0 and mirror is None:
+            raise ValueError("PPOCfg.symmetry_loss_coef > 0 needs the robot's mirror maps (symmetry.Mirror)")
+        self.mirror = mirror if cfg.symmetry_loss_coef > 0.0 else None
         set_matmul_precision(cfg.matmul_precision, device)
         self.actor_critic = actor_critic
         self.cfg = cfg
@@ -148,11 +153,19 @@ class PPO:
         error = m_hat - ac.mass_targets(critic_state)
         return error.square().mean(), (error.detach() * ac.mass_scale).square().mean()
 
+    def symmetry_loss(self, obs_history: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
+        """Mean squared gap between pi's mean action for the mirrored history and the mirror of ``mean``,
+        its mean action for ``obs_history`` (the target, detached: the gradient moves the mirrored branch)."""
+        m = self.mirror
+        mirrored_mean = self.actor_critic.distribution(m.observations(obs_history)).mean
+        return (mirrored_mean - m.actions(mean.detach())).square().mean()
+
     def update(self, storage: RolloutStorage) -> dict[str, torch.Tensor]:
         """``num_learning_epochs`` x ``num_mini_batches`` gradient steps on a full rollout whose returns are
         computed. Returns means over mini-batches as 0-d tensors: surrogate, value, entropy, clip_fraction,
         kl, loss, lr (after the update) and, with an estimator, estimator_mse (target space, = loss_reg),
-        estimator_mse_kg2 and estimator_rmse_kg (sqrt of the mean kg^2 error).
+        estimator_mse_kg2 and estimator_rmse_kg (sqrt of the mean kg^2 error); with the mirror loss on,
+        symmetry (``symmetry_loss``, before its weight).
 
         On CUDA (``PPOCfg.cuda_graph``) each mini-batch step is a replay of one recorded CUDA graph; the
         mini-batches, and so the result, are the same as the eager loop's."""
@@ -178,6 +191,8 @@ class PPO:
         keys = ["surrogate", "value", "entropy", "clip_fraction", "kl", "loss"]
         if self.actor_critic.has_estimator:
             keys += ["estimator_mse", "estimator_mse_kg2"]
+        if self.mirror is not None:
+            keys.append("symmetry")
         return keys
 
     def _zero_sums(self) -> dict[str, torch.Tensor]:
@@ -212,6 +227,9 @@ class PPO:
             loss = loss + cfg.estimator_loss_coef * est_mse
             terms["estimator_mse"] = est_mse
             terms["estimator_mse_kg2"] = est_mse_kg2
+        if self.mirror is not None:
+            terms["symmetry"] = self.symmetry_loss(batch.obs, dist.mean)
+            loss = loss + cfg.symmetry_loss_coef * terms["symmetry"]
 
         loss.backward()
         if self.reduce_gradients is not None:

@@ -22,6 +22,7 @@ from .exploration import exploration_noise, noise_correlation_at
 from .networks import ActorCritic
 from .ppo import PPO
 from .storage import RolloutStorage
+from .symmetry import Mirror
 
 
 def mass_bounds(cfg: TrainCfg, nominal_masses) -> tuple[list[float], list[float]]:
@@ -119,7 +120,8 @@ class OnPolicyRunner:
         self.generator.manual_seed(cfg.env.seed + 17)
         self.ac = build_actor_critic(cfg, env, self.device)
         self.alg = PPO(self.ac, cfg.ppo, self.device, reduce_gradients=reduce_gradients,
-                       reduce_scalar=reduce_scalar, generator=self.generator)
+                       reduce_scalar=reduce_scalar, generator=self.generator,
+                       mirror=Mirror.for_robot(env.spec, self.device) if cfg.ppo.symmetry_loss_coef > 0 else None)
         self.storage = RolloutStorage(env.num_envs, cfg.ppo.num_steps_per_env, env.num_obs * env.history_length,
                                       env.num_critic_obs, env.num_actions, self.device)
         self.stats = EpisodeStats(len(env.terrain.types), self.device)

@@ -56,6 +56,26 @@ def test_log_resumed_from_an_older_checkpoint_drops_the_iterations_after_it(tmp_
     assert [float(r["mean_reward"]) for r in rows] == [1.0, 2.0, 3.0, 40.0, 50.0, 60.0]
 
 
+def test_log_gains_the_columns_a_resumed_run_adds(tmp_path):
+    """Resumed with a new loss switched on (``--set ppo.symmetry_loss_coef=...``), the CSV keeps every row
+    and gets the new column, empty for the iterations before it."""
+    import csv
+
+    from afr_newton.logger import TrainLogger
+
+    log = TrainLogger(tmp_path, total=10, tensorboard=False, progress=False)
+    for it in (1, 2):
+        log.log(it, {"loss": float(it)})
+    log.close()
+    log = TrainLogger(tmp_path, total=10, start=2, tensorboard=False, progress=False)
+    log.log(3, {"loss": 3.0, "symmetry": 0.5})
+    log.log(4, {"loss": 4.0, "symmetry": 0.25})
+    log.close()
+    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    assert [r["loss"] for r in rows] == ["1.0", "2.0", "3.0", "4.0"]
+    assert [r["symmetry"] for r in rows] == ["", "", "0.5", "0.25"]
+
+
 def test_resume_is_bit_for_bit(tmp_path):
     cfg = small_train_cfg()
     r1 = OnPolicyRunner(FallRecoveryEnv(cfg.env), cfg, log_dir=tmp_path)
@@ -117,6 +137,23 @@ def test_resume_may_lower_the_std_floor(tmp_path, small_env):
     std_before = runner.ac.distribution(hist).stddev
     std_after = resumed.ac.distribution(hist).stddev
     torch.testing.assert_close(std_before - std_after, torch.full_like(std_before, cfg.network.min_std - 0.01))
+
+
+def test_a_run_resumes_with_the_mirror_loss_switched_on(tmp_path, small_env):
+    """``--set ppo.symmetry_loss_coef=...`` on resume: the weights load, the runner builds the robot's mirror
+    maps, and the update logs the mirror loss."""
+    runner = OnPolicyRunner(small_env, small_train_cfg())
+    path = runner.save(tmp_path / "model_0.pt")
+    assert runner.alg.mirror is None
+    cfg = small_train_cfg()
+    cfg.ppo.symmetry_loss_coef = 0.5
+    resumed = OnPolicyRunner(small_env, cfg)
+    resumed.load(path)
+    resumed.learn(1)
+    row = resumed.history_log[-1]
+    assert np.isfinite(row["symmetry"]) and row["symmetry"] > 0.0
+    runner.learn(1)
+    assert "symmetry" not in runner.history_log[-1]
 
 
 def test_load_without_env_takes_the_weights_and_keeps_this_runs_state(tmp_path, small_env):
