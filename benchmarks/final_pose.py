@@ -6,8 +6,10 @@ every ``--every`` steps the percentiles over worlds of the base height (as a fra
 nominal standing height), g_z, feet in contact, trunk contact and the squared joint distance to the stand
 pose ||q - q_stand||^2, against each part of the stable-standing test (``SuccessCfg``). Worlds that
 succeeded are reset by the env, so the table covers the first episode only until then; the last lines
-give the mean joint offset q - q_stand per joint at the last step (policy order) and how many worlds
-failed each part of the test there.
+give the mean joint offset q - q_stand per joint at the last step (policy order), the median base angular
+speed about the world axes and about the base's own roll / pitch / yaw axes, each leg's share of the last
+``--window`` steps in contact (and the commonest sets of legs in contact), and how many worlds failed each
+part of the test there.
 
 ``--sample`` draws the actions as training does (the policy's std times its exploration noise, correlated
 as ``PPOCfg.noise_correlation`` says) instead of the mean: how the policy fares under the noise that the
@@ -43,9 +45,11 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--every", type=int, default=50, help="print every this many steps")
     p.add_argument("--sample", action="store_true", help="sample actions with the training noise instead of the mean")
+    p.add_argument("--window", type=int, default=100, help="steps before the last over which foot contacts are shared")
     args = p.parse_args()
-    if args.every < 1 or args.episodes < 1:
-        raise SystemExit(f"--every and --episodes must be >= 1, got {args.every} and {args.episodes}")
+    if args.every < 1 or args.episodes < 1 or args.window < 1:
+        raise SystemExit(f"--every, --episodes and --window must be >= 1, got {args.every}, {args.episodes} "
+                         f"and {args.window}")
     ac, cfg = load_policy(args.checkpoint, device=args.device)
     env = FallRecoveryEnv(evaluation_env_cfg(cfg.env, terrains=tuple(args.terrain), episodes=args.episodes,
                                              device=args.device, seed=args.seed, randomization=args.randomization))
@@ -71,6 +75,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     last_step = env.max_episode_length - 2  # the step before the time-out resets every world
     pose = {}  # the last snapshot printed
+    window_start = max(0, last_step + 1 - args.window)
+    window_feet = []  # (n, 4) foot contacts of every world at each step of the window
 
     def pct(x):
         return " / ".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))
@@ -81,6 +87,8 @@ def main() -> None:
             print(f"| {t + 1} | 0 | | | | | |")
             pose.clear()
             return
+        if t >= window_start:
+            window_feet.append(env.foot_contact.numpy() > 0)
         if (t + 1) % args.every and t != last_step:
             return
         pose["h"] = info["base_height"].cpu().numpy()[r] / spec.nominal_height
@@ -90,6 +98,8 @@ def main() -> None:
         pose["v"] = np.linalg.norm(env.base_lin_vel.numpy()[r], axis=1)
         pose["w_xyz"] = env.base_ang_vel.numpy()[r]  # world frame
         pose["w"] = np.linalg.norm(pose["w_xyz"], axis=1)
+        pose["w_base"] = env.obs.numpy()[r, 0:3] / env.cfg.obs_scales.ang_vel  # o_t holds omega_b * scale
+        pose["running"] = r
         pose["q"] = env.obs.numpy()[r, 6:18] / env.cfg.obs_scales.dof_pos + q_init  # o_t holds (q - q_init) * scale
         d2 = ((pose["q"] - q_stand) ** 2).sum(axis=1)
         print(f"| {t + 1} | {int(r.sum())} | {pct(pose['h'])} | {pct(pose['gz'])} | {pct(pose['feet'])} | "
@@ -103,6 +113,17 @@ def main() -> None:
         print("mean q - q_stand at the last step [rad]:", np.round((pose["q"] - q_stand).mean(axis=0), 2).tolist())
         print("median |base angular velocity| at the last step, world x / y / z [rad/s]:",
               " / ".join(f"{v:.2f}" for v in np.median(np.abs(pose["w_xyz"]), axis=0)))
+        print("median |base angular velocity| at the last step, base roll / pitch / yaw [rad/s]:",
+              " / ".join(f"{v:.2f}" for v in np.median(np.abs(pose["w_base"]), axis=0)))
+        legs = spec.leg_names
+        feet = np.stack(window_feet)[:, pose["running"]]  # (steps, worlds still in their first episode, 4)
+        print(f"foot contact share over steps {window_start + 1}-{last_step + 1} of those worlds, "
+              f"{' / '.join(legs)}: " + " / ".join(f"{v:.2f}" for v in feet.mean(axis=(0, 1))))
+        sets, counts = np.unique(feet.reshape(-1, 4), axis=0, return_counts=True)
+        order = np.argsort(-counts)[:4]
+        print("commonest sets of legs in contact there (share of world-steps):",
+              ", ".join(f"{'+'.join(lg for lg, on in zip(legs, sets[k]) if on) or 'none'} "
+                        f"{counts[k] / counts.sum():.2f}" for k in order))
         fails = {"height": pose["h"] < sc.min_height_fraction, "g_z": pose["gz"] > sc.max_gravity_z,
                  "feet": pose["feet"] < sc.min_feet_in_contact, "trunk": pose["trunk"] != 0,
                  "speed": pose["v"] >= sc.max_lin_speed, "angular speed": pose["w"] >= sc.max_ang_speed}
