@@ -49,21 +49,22 @@ class TrainLogger:
         col = header.index("iteration") if "iteration" in header else None
         keep = [r for r in body if col is None or not r or float(r[col]) <= start]
         if len(keep) != len(body):
-            from .checkpoint import atomic_write
-
-            atomic_write(self.csv_path, lambda f: csv.writer(f).writerows([header, *keep]), mode="w", newline="")
+            self._rewrite_csv([header, *keep])
         return header
+
+    def _rewrite_csv(self, rows: list[list[str]]) -> None:
+        """Replace progress.csv by ``rows`` (header first), atomically."""
+        from .checkpoint import atomic_write
+
+        atomic_write(self.csv_path, lambda f: csv.writer(f).writerows(rows), mode="w", newline="")
 
     def _widen_csv(self, new_fields: list[str]) -> None:
         """Append columns that a resumed run logs and its first run did not (e.g. a loss switched on by
         ``--set``); earlier rows get empty cells. Rewritten atomically."""
-        from .checkpoint import atomic_write
-
         with open(self.csv_path, newline="") as f:
             rows = list(csv.reader(f))
         self._fields = [*self._fields, *new_fields]
-        body = [r + [""] * len(new_fields) for r in rows[1:]]
-        atomic_write(self.csv_path, lambda f: csv.writer(f).writerows([self._fields, *body]), mode="w", newline="")
+        self._rewrite_csv([self._fields, *(r + [""] * len(new_fields) for r in rows[1:])])
 
     def log(self, iteration: int, scalars: dict[str, float]) -> None:
         row = {"iteration": iteration, **scalars}

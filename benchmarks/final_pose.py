@@ -87,13 +87,14 @@ def main() -> None:
             print(f"| {t + 1} | 0 | | | | | |")
             pose.clear()
             return
+        feet = env.foot_contact.numpy()  # (n, 4), 1 where a foot touches
         if t >= window_start:
-            window_feet.append(env.foot_contact.numpy() > 0)
+            window_feet.append(feet > 0)
         if (t + 1) % args.every and t != last_step:
             return
         pose["h"] = info["base_height"].cpu().numpy()[r] / spec.nominal_height
         pose["gz"] = info["gravity"][:, 2].cpu().numpy()[r]
-        pose["feet"] = env.foot_contact.numpy().sum(axis=1)[r]
+        pose["feet"] = feet.sum(axis=1)[r]
         pose["trunk"] = env.trunk_contact.numpy()[r]
         pose["v"] = np.linalg.norm(env.base_lin_vel.numpy()[r], axis=1)
         pose["w_xyz"] = env.base_ang_vel.numpy()[r]  # world frame
