@@ -319,7 +319,7 @@ class SolverCfg:
     # Divergence bounds (our choice). MuJoCo's solver can blow a world up to ~1e6 rad/s and ~1e5 m/s while
     # every number is still finite; its next rewards are then ~-1e15 and poison the value function. A world
     # whose joint speed, base speed or base angular speed passes these bounds is treated like a non-finite
-    # one: reset at once, counted in ``nonfinite_worlds`` and never fed to the learner. Under correlated
+    # one: reset at once, counted (``diverged_worlds``) and never fed to the learner. Under correlated
     # exploration noise of std 3 on the full grid (CPU, 128 worlds x 350 steps) the worlds move at up to
     # 119 rad/s, 4.2 m/s and 56 rad/s (p99.9), and 3 of 128 diverge (`python benchmarks/exploration.py
     # --num-envs 128 --terrain all --std 1 3`; benchmarks/RESULTS.md, "Worlds that blow up while finite").

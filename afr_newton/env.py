@@ -34,8 +34,8 @@ Spec (the paper's Method and Experiments sections; issue 2's readings):
 ``terminal_critic_state`` (the critic state before the reset, for bootstrapping), ``terminal_gravity``
 and ``terminal_base_height`` (how an episode that ended this step ended; ``gravity`` and ``base_height``
 already show the reset world's new start), ``levels``,
-``terrain_types``, ``torques`` (N, 12) and the device-side counters ``nonfinite_worlds``,
-``nonfinite_actions`` and ``contact_overflows``; ``check_health()`` reads those once per rollout.
+``terrain_types``, ``torques`` (N, 12) and the device-side counters; ``check_health()`` reads them once per
+rollout (``nonfinite_worlds``, ``diverged_worlds``, ``nonfinite_actions``, contact and solver overflows).
 """
 
 from __future__ import annotations
@@ -84,15 +84,17 @@ def _masks_kernel(
     done: wp.array[int],
     nonfinite: wp.array[int],
     world_mask: wp.array[wp.bool],
-    nonfinite_count: wp.array[int],
+    counters: wp.array[int],
     any_done: wp.array[int],
 ):
     w = wp.tid()
     world_mask[w] = done[w] != 0
     if done[w] != 0:
         any_done[0] = 1
-    if nonfinite[w] != 0:
-        wp.atomic_add(nonfinite_count, 0, 1)
+    if nonfinite[w] == state.NONFINITE:
+        wp.atomic_add(counters, contacts.COUNTER_NONFINITE, 1)
+    elif nonfinite[w] == state.DIVERGED:
+        wp.atomic_add(counters, contacts.COUNTER_DIVERGED, 1)
 
 
 @wp.kernel
@@ -201,9 +203,7 @@ class FallRecoveryEnv:
         self.foot_contact = z(n, 4)
         self.trunk_contact = z(n)
         self.shape_role = wp.array(sc.shape_role, dtype=wp.int32, device=dev)
-        # [pipeline overflow substeps, solver capacity overflow world-substeps, nonfinite worlds,
-        #  solver iteration-limit world-substeps]
-        self.counters = z(4, dtype=wp.int32)
+        self.counters = z(contacts.NUM_COUNTERS, dtype=wp.int32)  # health counters, slots kernels/contacts.COUNTER_*
         self.nonfinite_actions = z(n, dtype=int)
         # observations
         self.obs = z(n, OBS_DIM)
@@ -516,7 +516,7 @@ class FallRecoveryEnv:
         wp.copy(self.terminal_gravity, self.gravity_b)
         wp.copy(self.terminal_base_height, self.base_height)
         self.any_done.zero_()
-        self._launch(_masks_kernel, n, [self.done, self.nonfinite, self.world_mask, self.counters[2:3], self.any_done])
+        self._launch(_masks_kernel, n, [self.done, self.nonfinite, self.world_mask, self.counters, self.any_done])
         # The reset path (curriculum, randomization, MuJoCo's mass-dependent constants, new poses) only runs
         # on steps where some world is done: a conditional node inside the CUDA graph.
         if self._gate_resets:
@@ -632,13 +632,14 @@ class FallRecoveryEnv:
         """Read the device counters once (one host sync) and raise on contact-buffer overflow."""
         c = self.counters.numpy()
         report = {
-            "contact_overflow_substeps": int(c[0]),
-            "solver_overflow_world_substeps": int(c[1]),
-            "nonfinite_worlds": int(c[2]),
+            "contact_overflow_substeps": int(c[contacts.COUNTER_CONTACT_OVERFLOW]),
+            "solver_overflow_world_substeps": int(c[contacts.COUNTER_SOLVER_OVERFLOW]),
+            "nonfinite_worlds": int(c[contacts.COUNTER_NONFINITE]),
+            "diverged_worlds": int(c[contacts.COUNTER_DIVERGED]),
             "nonfinite_actions": int(self.nonfinite_actions.numpy().sum()),
-            "solver_iteration_limit_world_substeps": int(c[3]),
+            "solver_iteration_limit_world_substeps": int(c[contacts.COUNTER_ITERATION_LIMIT]),
         }
-        if raise_on_overflow and (c[0] > 0 or c[1] > 0):
+        if raise_on_overflow and (c[contacts.COUNTER_CONTACT_OVERFLOW] > 0 or c[contacts.COUNTER_SOLVER_OVERFLOW] > 0):
             raise ContactOverflowError(
                 f"contact buffers overflowed ({report}); contacts were dropped. Raise "
                 f"EnvCfg.contacts.per_world (now {self.cfg.contacts.per_world}) or pairs_per_world (now "
@@ -736,6 +737,12 @@ class FallRecoveryEnv:
             for k in self._STATE_ARRAYS:
                 if k == "episode_start" and f"env/{k}" not in data:  # saved before it existed
                     self.episode_start.zero_()
+                    continue
+                if k == "counters" and data["env/counters"].numel() < contacts.NUM_COUNTERS:  # before diverged_worlds
+                    saved = data["env/counters"].cpu().numpy()
+                    padded = np.zeros(contacts.NUM_COUNTERS, dtype=np.int32)
+                    padded[: saved.size] = saved
+                    self.counters.assign(padded)
                     continue
                 put(getattr(self, k), data[f"env/{k}"])
             for k in self._MODEL_ARRAYS:

@@ -136,7 +136,7 @@ class OnPolicyRunner:
             broadcast_module(self.ac)  # every rank starts from rank 0's weights
         self.iteration = 0
         self.total_steps = 0
-        self._nonfinite_seen = 0
+        self._health_seen: dict[str, int] = {}  # the env's health counters at the last log row
         self.history_log: list[dict] = []
 
     # ----------------------------------------------------------------------------------------------
@@ -297,8 +297,9 @@ class OnPolicyRunner:
         row["collection_s"] = t1 - t0
         row["learning_s"] = t2 - t1
         row["total_steps"] = float(self.total_steps)
-        row["nonfinite_worlds"] = float(health["nonfinite_worlds"] - self._nonfinite_seen)  # this iteration
-        self._nonfinite_seen = health["nonfinite_worlds"]
+        for key in ("nonfinite_worlds", "diverged_worlds"):  # worlds reset for broken physics this iteration
+            row[key] = float(health[key] - self._health_seen.get(key, 0))
+            self._health_seen[key] = health[key]
         return row
 
     # ----------------------------------------------------------------------------------------------
@@ -373,6 +374,8 @@ class OnPolicyRunner:
             mine = self._saved_snapshot(data, path)
             if mine is not None:
                 self.restore(mine)
+                # the restored health counters are cumulative: log only what this run adds to them
+                self._health_seen = dict(self.env.check_health(raise_on_overflow=False))
 
     def _saved_snapshot(self, data: dict, path) -> dict | None:
         """This rank's env, noise and RNG state in a checkpoint; None where it holds none for this rank."""

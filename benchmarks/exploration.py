@@ -34,6 +34,12 @@ from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.exploration import CorrelatedNoise  # noqa: E402
 
 
+def broken_worlds(env: FallRecoveryEnv) -> int:
+    """Worlds reset so far for non-finite physics or for moving past the divergence bounds."""
+    health = env.check_health()
+    return int(health["nonfinite_worlds"] + health["diverged_worlds"])
+
+
 def noise_source(kind: str, n: int, a: int, device):
     """A callable giving eps_t (N, A) for step t."""
     name, _, arg = kind.partition(":")
@@ -91,7 +97,7 @@ def main() -> None:
             motion = total = 0.0
             alive_steps = 0
             speeds = ([], [], [])  # per world-step of a running world: fastest joint, base, base angular
-            diverged = int(env.check_health()["nonfinite_worlds"])
+            diverged = broken_worlds(env)
             for t in range(steps):
                 _, _, _, done, info = env.step(std * draw(t))
                 d = done.cpu().numpy().astype(bool)
@@ -109,7 +115,7 @@ def main() -> None:
             q10, q50, q90 = np.percentile(lowest, [10, 50, 90])
             peaks = " | ".join(f"{np.percentile(x, 99.9):.1f} / {x.max():.1f}"
                                for x in (np.concatenate(s_) for s_ in speeds))
-            diverged = int(env.check_health()["nonfinite_worlds"]) - diverged
+            diverged = broken_worlds(env) - diverged
             print(f"| {kind} | {std:g} | {q10:+.2f} / {q50:+.2f} / {q90:+.2f} | {(lowest < 0).sum()} of {n} | "
                   f"{(lowest < -0.9).sum()} of {n} | {motion / alive_steps:+.3f} | {total / alive_steps:+.3f} | "
                   f"{peaks} | {diverged} |", flush=True)

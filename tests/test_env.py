@@ -213,12 +213,14 @@ def test_heavier_trunk_changes_the_dynamics(trunk_mass_env):
 def test_nonfinite_world_is_reset_and_counted(dr_env):
     env = dr_env
     env.reset()
-    before = int(env.info["counters"][2])
+    before = env.check_health(raise_on_overflow=False)
     qd = env.state_0.joint_qd.numpy()
     qd[3 * env.scene.dof_stride + 8] = np.nan
     env.state_0.joint_qd.assign(qd)
     obs, critic, r, done, info = env.step(torch.zeros(64, 12))
-    assert int(info["counters"][2]) == before + 1
+    after = env.check_health(raise_on_overflow=False)
+    assert after["nonfinite_worlds"] == before["nonfinite_worlds"] + 1
+    assert after["diverged_worlds"] == before["diverged_worlds"]
     assert bool(done[3]) and not bool(info["successes"][3])
     assert torch.isfinite(obs).all() and torch.isfinite(critic).all() and torch.isfinite(r).all()
     assert np.isfinite(env.state_0.joint_qd.numpy()).all()
@@ -236,12 +238,14 @@ def test_world_that_blows_up_while_finite_is_reset_and_counted(dr_env):
     counted like a non-finite world, its reward 0, and nothing of it passed on."""
     env = dr_env
     env.reset()
-    before = int(env.info["counters"][2])
+    before = env.check_health(raise_on_overflow=False)
     qd = env.state_0.joint_qd.numpy()
     qd[6 * env.scene.dof_stride + 8] = 2000.0
     env.state_0.joint_qd.assign(qd)
     obs, critic, r, done, info = env.step(torch.zeros(64, 12))
-    assert int(info["counters"][2]) == before + 1
+    after = env.check_health(raise_on_overflow=False)
+    assert after["diverged_worlds"] == before["diverged_worlds"] + 1  # counted apart from non-finite worlds
+    assert after["nonfinite_worlds"] == before["nonfinite_worlds"]
     assert bool(done[6]) and bool(info["nonfinite"][6]) and float(r[6]) == 0.0
     assert int(info["episode_step"][6]) == 0
     assert float(r.abs().max()) < 1.0 and float(obs.abs().max()) < 100.0
@@ -361,6 +365,20 @@ def test_state_dict_is_a_snapshot_that_restores_the_step(dr_env):
     _, critic, reward, _, _ = env.step(actions)
     for a, b in zip(first, (critic, reward, env.history_t), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
+    env.reset()
+
+
+def test_state_saved_before_the_diverged_counter_loads(dr_env):
+    """Checkpoints from before ``diverged_worlds`` hold four health counters: they load, keep those four, and
+    start the diverged count at 0."""
+    env = dr_env
+    saved = env.state_dict()
+    old = torch.tensor([0, 0, 7, 3], dtype=saved["env/counters"].dtype)
+    env.load_state_dict(dict(saved, **{"env/counters": old}))
+    health = env.check_health(raise_on_overflow=False)
+    assert (health["nonfinite_worlds"], health["solver_iteration_limit_world_substeps"]) == (7, 3)
+    assert health["diverged_worlds"] == 0
+    env.load_state_dict(saved)
     env.reset()
 
 

@@ -254,13 +254,14 @@ def test_gather_robot_state_matches_numpy_and_flags_diverged_worlds():
     pos, quat, v, omega, q, qd, bad = (o.numpy() for o in outs)
 
     q_ref, qd_ref = joint_q[:, 7 + perm], joint_qd[:, 6 + perm]
-    bad_ref = (~np.isfinite(joint_q[:, :7]).all(1) | ~np.isfinite(joint_qd[:, :6]).all(1)
-               | ~np.isfinite(q_ref).all(1) | ~np.isfinite(qd_ref).all(1)
-               | (np.abs(qd_ref) > bounds[0]).any(1)
-               | (np.linalg.norm(joint_qd[:, 0:3], axis=1) > bounds[1])
-               | (np.linalg.norm(joint_qd[:, 3:6], axis=1) > bounds[2]))
-    assert bad_ref.tolist() == [False, True, True, True, True, False, True, False, False, False]
-    assert bad.tolist() == bad_ref.astype(int).tolist()
+    nonfinite_ref = (~np.isfinite(joint_q[:, :7]).all(1) | ~np.isfinite(joint_qd[:, :6]).all(1)
+                     | ~np.isfinite(q_ref).all(1) | ~np.isfinite(qd_ref).all(1))
+    fast_ref = ((np.abs(qd_ref) > bounds[0]).any(1) | (np.linalg.norm(joint_qd[:, 0:3], axis=1) > bounds[1])
+                | (np.linalg.norm(joint_qd[:, 3:6], axis=1) > bounds[2]))
+    code_ref = np.where(nonfinite_ref, int(state.NONFINITE), np.where(fast_ref, int(state.DIVERGED), 0))
+    assert code_ref.tolist() == [0, 1, 2, 2, 2, 0, 1, 0, 0, 0]
+    assert bad.tolist() == code_ref.tolist()
+    bad_ref = code_ref != 0
     ok = ~bad_ref
     quat_ref = joint_q[ok, 3:7] / np.linalg.norm(joint_q[ok, 3:7], axis=1, keepdims=True)
     np.testing.assert_allclose(pos[ok], joint_q[ok, 0:3])

@@ -156,6 +156,23 @@ def test_a_run_resumes_with_the_mirror_loss_switched_on(tmp_path, small_env):
     assert "symmetry" not in runner.history_log[-1]
 
 
+def test_a_resumed_run_logs_only_the_broken_worlds_it_adds(tmp_path, small_env):
+    """The env's health counters are cumulative and saved with it: the first row after a resume must count
+    the worlds reset in that iteration, not every one since the run began."""
+    runner = OnPolicyRunner(small_env, small_train_cfg())
+    kept = small_env.counters.numpy().copy()
+    counts = kept.copy()
+    counts[2], counts[4] = counts[2] + 5, counts[4] + 3  # non-finite and diverged worlds of the earlier run
+    small_env.counters.assign(counts)
+    path = runner.save(tmp_path / "model_0.pt")
+    resumed = OnPolicyRunner(small_env, small_train_cfg())
+    resumed.load(path)
+    resumed.learn(1)
+    row = resumed.history_log[-1]
+    assert (row["nonfinite_worlds"], row["diverged_worlds"]) == (0.0, 0.0)
+    small_env.counters.assign(kept)
+
+
 def test_load_without_env_takes_the_weights_and_keeps_this_runs_state(tmp_path, small_env):
     """``load(path, load_env=False)``: the checkpoint's weights and iteration, but the env, exploration noise
     and RNG states stay this run's (a full load would put the saved ones back)."""

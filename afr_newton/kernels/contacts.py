@@ -89,6 +89,14 @@ def feet_in_contact(foot_contact: wp.array2d[float], w: int) -> float:
 CAPACITY_OVERFLOW_BITS = wp.constant(1 | 2 | 4 | 8 | (1 << 16) | (1 << 17))
 ITERATION_LIMIT_BITS = wp.constant(512 | 1024)
 
+# Slots of the env's health counters (FallRecoveryEnv.counters; check_health() reads them by these names).
+COUNTER_CONTACT_OVERFLOW = wp.constant(0)  # substeps whose contacts or broad-phase pairs overflowed
+COUNTER_SOLVER_OVERFLOW = wp.constant(1)  # world-substeps with a solver capacity overflow
+COUNTER_NONFINITE = wp.constant(2)  # worlds reset for a non-finite state (the env's masks kernel)
+COUNTER_ITERATION_LIMIT = wp.constant(3)  # world-substeps that hit the solver's iteration limits
+COUNTER_DIVERGED = wp.constant(4)  # worlds reset for moving past the divergence bounds (the env's masks kernel)
+NUM_COUNTERS = 5
+
 
 @wp.kernel
 def count_overflow_kernel(
@@ -102,14 +110,14 @@ def count_overflow_kernel(
 ):
     """Count, on the device, substeps in which the collision pipeline produced more contacts than its
     buffer holds, or its broad phase more candidate pairs than it has room for (Newton drops both
-    silently; ``overflow_counter[0]``), world-substeps in which the
-    solver reported a capacity overflow (``[1]``) and world-substeps that hit the solver's iteration
-    limits (``[3]``; slot 2 is the env's non-finite count). Launched with dim = world count."""
+    silently; ``COUNTER_CONTACT_OVERFLOW``), world-substeps in which the solver reported a capacity
+    overflow (``COUNTER_SOLVER_OVERFLOW``) and world-substeps that hit the solver's iteration limits
+    (``COUNTER_ITERATION_LIMIT``). Launched with dim = world count."""
     w = wp.tid()
     if w == 0 and (contact_count[0] > contact_max or pair_count[0] > pair_max):
-        wp.atomic_add(overflow_counter, 0, 1)
+        wp.atomic_add(overflow_counter, COUNTER_CONTACT_OVERFLOW, 1)
     bits = solver_overflow[w]
     if (bits & CAPACITY_OVERFLOW_BITS) != 0:
-        wp.atomic_add(overflow_counter, 1, 1)
+        wp.atomic_add(overflow_counter, COUNTER_SOLVER_OVERFLOW, 1)
     if (bits & ITERATION_LIMIT_BITS) != 0:
-        wp.atomic_add(overflow_counter, 3, 1)
+        wp.atomic_add(overflow_counter, COUNTER_ITERATION_LIMIT, 1)

@@ -2,6 +2,10 @@
 
 import warp as wp
 
+#: ``nonfinite`` codes of a world after ``gather_robot_state_kernel`` (0: healthy).
+NONFINITE = wp.constant(1)  # its state holds a non-finite number
+DIVERGED = wp.constant(2)  # finite, but moving faster than the divergence bounds (SolverCfg)
+
 
 @wp.kernel
 def gather_robot_state_kernel(
@@ -25,32 +29,34 @@ def gather_robot_state_kernel(
 ):
     """Per world: base position [m], orientation (xyzw), world-frame linear [m/s] and angular [rad/s]
     velocity, joint positions [rad] and velocities [rad/s] in policy order. A world that has diverged gets
-    ``nonfinite = 1`` and a harmless upright placeholder (never fed onward): its state holds a non-finite
-    number, or a joint speed, base speed or base angular speed past ``max_joint_speed`` [rad/s],
-    ``max_base_speed`` [m/s] or ``max_base_angular_speed`` [rad/s] (a solver blow-up that is still finite)."""
+    a nonzero ``nonfinite`` and a harmless upright placeholder (never fed onward): ``NONFINITE`` when its
+    state holds a non-finite number, ``DIVERGED`` when it is finite but a joint speed, base speed or base
+    angular speed is past ``max_joint_speed`` [rad/s], ``max_base_speed`` [m/s] or
+    ``max_base_angular_speed`` [rad/s] (a solver blow-up that is still finite)."""
     w = wp.tid()
     c0 = w * coord_stride
     d0 = w * dof_stride
-    ok = True
+    finite = bool(True)
+    fast = bool(False)
     for k in range(7):
         if not wp.isfinite(joint_q[c0 + k]):
-            ok = False
+            finite = False
     for k in range(6):
         if not wp.isfinite(joint_qd[d0 + k]):
-            ok = False
+            finite = False
     for j in range(q.shape[1]):
         qd_j = joint_qd[d0 + policy_to_dof[j]]
         if not (wp.isfinite(joint_q[c0 + policy_to_coord[j]]) and wp.isfinite(qd_j)):
-            ok = False
+            finite = False
         elif wp.abs(qd_j) > max_joint_speed:
-            ok = False
-    if ok:
+            fast = True
+    if finite:
         v = wp.vec3(joint_qd[d0 + 0], joint_qd[d0 + 1], joint_qd[d0 + 2])
         omega = wp.vec3(joint_qd[d0 + 3], joint_qd[d0 + 4], joint_qd[d0 + 5])
         if wp.length(v) > max_base_speed or wp.length(omega) > max_base_angular_speed:
-            ok = False
-    if not ok:
-        nonfinite[w] = 1
+            fast = True
+    if not finite or fast:
+        nonfinite[w] = wp.where(finite, DIVERGED, NONFINITE)
         base_pos[w] = wp.vec3(0.0)
         base_quat[w] = wp.quat_identity()
         base_lin_vel[w] = wp.vec3(0.0)
