@@ -59,6 +59,11 @@ def allocated_peak_gb(device: str) -> float:
     return (wp.get_mempool_used_mem_high(device) + torch.cuda.max_memory_allocated()) / 2**30
 
 
+def phase(message: str) -> None:
+    """Each figure as soon as it is measured (stderr), so a call cut short still shows what it had."""
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+
 def sync(device: str) -> None:
     wp.synchronize_device(device)
     if device.startswith("cuda"):
@@ -145,6 +150,7 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
     t0 = time.perf_counter()
     env = FallRecoveryEnv(cfg.env)
     build_s = time.perf_counter() - t0
+    phase(f"{terrain} x {n}: built in {build_s:.1f} s")
     g = torch.Generator(device=env.torch_device).manual_seed(0)
     actions = [torch.randn(n, 12, generator=g, device=env.torch_device) for _ in range(steps)]
     # (b) env.step, after a warm-up that compiles and captures the graph
@@ -152,6 +158,7 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
     sync(device)
     env_s = time_env(env, actions, device)
     mem_env = used_memory_gb(device)
+    phase(f"{terrain} x {n}: (b) env {n * steps / env_s:,.0f} env-steps/s")
     health = env.check_health(raise_on_overflow=False)
 
     # (a) raw physics on the same model and starts, replaying the same actions; with per-world terrain
@@ -185,6 +192,7 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
                 physics_step()
     sync(device)
     phys_s = time.perf_counter() - t0
+    phase(f"{terrain} x {n}: (a) physics {n * steps / phys_s:,.0f} env-steps/s")
 
     no_notify_s = float("nan")
     if ablate_notify:  # profile aid: the env step without re-deriving MuJoCo's mass-dependent constants
@@ -208,6 +216,7 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
     sync(device)
     train_s = time.perf_counter() - t0
     last = rows[-train_iters:]
+    phase(f"{terrain} x {n}: (c) train {n * cfg.ppo.num_steps_per_env * train_iters / train_s:,.0f} env-steps/s")
     train_steps = n * cfg.ppo.num_steps_per_env * train_iters
     out = {
         "terrain": terrain, "num_envs": n, "collision": env.cfg.terrain.collision,
@@ -224,7 +233,7 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
         "mem_allocated_peak_gb": allocated_peak_gb(device),
         "contact_overflow_substeps": health["contact_overflow_substeps"],
         "solver_overflow": health["solver_overflow_world_substeps"],
-        "nonfinite_worlds": health["nonfinite_worlds"],
+        "nonfinite_worlds": health["nonfinite_worlds"], "diverged_worlds": health["diverged_worlds"],
         "graph": bool(env._use_graph), "reset_gated": {str(k): v for k, v in env.reset_gated.items()},
         "rigid_body_interval": cfg.env.randomization.rigid_body_interval,
         "collision_interval": cfg.env.contacts.collision_interval,
