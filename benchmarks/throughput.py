@@ -216,8 +216,8 @@ def bench_one(terrain: str, n: int, device: str, steps: int, train_iters: int, a
     sync(device)
     train_s = time.perf_counter() - t0
     last = rows[-train_iters:]
-    phase(f"{terrain} x {n}: (c) train {n * cfg.ppo.num_steps_per_env * train_iters / train_s:,.0f} env-steps/s")
     train_steps = n * cfg.ppo.num_steps_per_env * train_iters
+    phase(f"{terrain} x {n}: (c) train {train_steps / train_s:,.0f} env-steps/s")
     out = {
         "terrain": terrain, "num_envs": n, "collision": env.cfg.terrain.collision,
         "boxes": int(len(env.terrain.boxes.centers)), "shapes": int(env.scene.model.shape_count),
