@@ -12,6 +12,7 @@ from afr_newton.checkpoint import CheckpointError, load_checkpoint
 from afr_newton.config import PENALTY_CURRICULUM_TERMS, REWARD_TERMS, TrainCfg
 from afr_newton.env import FallRecoveryEnv
 from afr_newton.exploration import noise_correlation_at
+from afr_newton.kernels import contacts
 from afr_newton.runner import EpisodeStats, OnPolicyRunner, noise_correlation_of_checkpoint, penalty_scale
 
 
@@ -162,7 +163,8 @@ def test_a_resumed_run_logs_only_the_broken_worlds_it_adds(tmp_path, small_env):
     runner = OnPolicyRunner(small_env, small_train_cfg())
     kept = small_env.counters.numpy().copy()
     counts = kept.copy()
-    counts[2], counts[4] = counts[2] + 5, counts[4] + 3  # non-finite and diverged worlds of the earlier run
+    counts[contacts.COUNTER_NONFINITE] += 5  # non-finite and diverged worlds of the earlier run
+    counts[contacts.COUNTER_DIVERGED] += 3
     small_env.counters.assign(counts)
     path = runner.save(tmp_path / "model_0.pt")
     resumed = OnPolicyRunner(small_env, small_train_cfg())
