@@ -7,7 +7,14 @@ Heavy modules are imported on first use, so ``import afr_newton`` stays cheap.
 
 __version__ = "0.1.0"
 
-__all__ = ["FallRecoveryEnv", "config", "quiet_warp", "__version__"]
+__all__ = ["FallRecoveryEnv", "config", "default_device", "quiet_warp", "__version__"]
+
+
+def default_device() -> str:
+    """The device runs use when none is given: the first GPU if Warp sees one, else the CPU."""
+    import warp as wp
+
+    return "cuda:0" if wp.is_cuda_available() else "cpu"
 
 
 def quiet_warp() -> None:

@@ -49,6 +49,7 @@ import warp as wp
 
 import newton
 
+from . import default_device
 from .config import PENALTY_CURRICULUM_TERMS, REWARD_TERMS, EnvCfg
 from .kernels import (actuation, collision_zones, contacts, height_map, observations, randomization, resets, rewards,
                       state, terminations)
@@ -62,14 +63,6 @@ RAY_HEIGHT = 1.0  # m above the base where height-map rays start
 
 class ContactOverflowError(RuntimeError):
     pass
-
-
-class NonFiniteError(RuntimeError):
-    pass
-
-
-def default_device() -> str:
-    return "cuda:0" if wp.is_cuda_available() else "cpu"
 
 
 @wp.kernel
