@@ -262,6 +262,34 @@ class FallRecoveryEnv:
             self.zone_box_xform = wp.array(np.concatenate([bx.centers, bx.quats], axis=1).astype(np.float32),
                                            dtype=wp.transform, device=dev)
             self.zone_box_half = wp.array(bx.half_extents.astype(np.float32), dtype=wp.vec3, device=dev)
+        self._structs()
+
+    def _structs(self) -> None:
+        """The structs the kernels read, built once: they point at the buffers above (a CUDA graph records
+        them by value; what changes later, such as the penalty-scaled weights, is written into those buffers)."""
+        cfg, spec, sc = self.cfg, self.spec, self.scene
+        r = cfg.reset
+        self.robot_consts = state.make_struct(
+            state.RobotConsts, q_init=self.q_init, q_stand=self.q_stand, q_lower=self.q_lower, q_upper=self.q_upper,
+            soft_lower=self.soft_lower, soft_upper=self.soft_upper, qd_max=self.qd_max, kp=self.kp, kd=self.kd,
+            effort_limit=self.effort_limit, nominal_height=spec.nominal_height)
+        self.joint_map = state.make_struct(
+            state.JointMap, policy_to_coord=self.policy_to_coord, policy_to_dof=self.policy_to_dof,
+            coord_stride=sc.coord_stride, dof_stride=sc.dof_stride)
+        sv = cfg.solver
+        self.divergence_bounds = state.make_struct(
+            state.DivergenceBounds, joint_speed=sv.divergence_joint_speed, base_speed=sv.divergence_base_speed,
+            base_angular_speed=sv.divergence_base_angular_speed)
+        o = cfg.obs_scales
+        self.obs_scales = state.make_struct(
+            observations.ObservationScales, ang_vel=o.ang_vel, gravity=o.gravity, dof_pos=o.dof_pos,
+            dof_vel=o.dof_vel, action=o.action)
+        self.pose_params = state.make_struct(
+            resets.PoseParams, joint_noise=r.joint_noise, max_tilt=math.radians(r.max_tilt_deg),
+            xy_jitter=r.spawn_xy_jitter, spawn_upright=int(cfg.spawn_upright))
+        self.nominal_bodies = state.make_struct(
+            randomization.NominalBodies, group=self.body_group, mass=self.nominal_body_mass,
+            inertia=self.nominal_body_inertia, com=self.nominal_body_com)
 
     def _ranges(self) -> randomization.RandomizationRanges:
         dr = self.cfg.randomization
@@ -316,11 +344,8 @@ class FallRecoveryEnv:
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
 
     def _gather(self) -> None:
-        sc, sv = self.scene, self.cfg.solver
         self._launch(state.gather_robot_state_kernel, self.num_envs, [
-            self.state_0.joint_q, self.state_0.joint_qd, self.policy_to_coord, self.policy_to_dof,
-            sc.coord_stride, sc.dof_stride, sv.divergence_joint_speed, sv.divergence_base_speed,
-            sv.divergence_base_angular_speed,
+            self.state_0.joint_q, self.state_0.joint_qd, self.joint_map, self.divergence_bounds,
             self.base_pos, self.base_quat, self.base_lin_vel, self.base_ang_vel, self.q, self.qd, self.nonfinite,
         ])
         self._launch(_yaw_kernel, self.num_envs, [self.base_quat, self.base_yaw])
@@ -332,8 +357,8 @@ class FallRecoveryEnv:
         s = self.cfg.obs_scales
         n = self.num_envs
         self._launch(observations.observation_kernel, n, [
-            self.base_quat, self.base_ang_vel, self.q, self.qd, self.actions, self.q_init,
-            s.ang_vel, s.gravity, s.dof_pos, s.dof_vel, s.action, mask, use_mask, self.obs, self.gravity_b,
+            self.base_quat, self.base_ang_vel, self.q, self.qd, self.actions, self.q_init, self.obs_scales,
+            mask, use_mask, self.obs, self.gravity_b,
         ])
         self._launch(height_map.height_map_kernel, (n, HEIGHT_DIM), [
             self.mesh_id, self.has_mesh, self.base_pos, self.base_yaw, self.height_points, RAY_HEIGHT,
@@ -349,9 +374,8 @@ class FallRecoveryEnv:
         n = self.num_envs
         for sub in range(cfg.decimation):
             self._launch(actuation.pd_control_kernel, (n, self.num_actions), [
-                self.state_0.joint_q, self.state_0.joint_qd, self.policy_to_coord, self.policy_to_dof,
-                sc.coord_stride, sc.dof_stride, self.actions, self.q_init, cfg.action_scale, self.kp, self.kd,
-                self.gain_factors, self.effort_limit, self.control.joint_f, self.torques,
+                self.state_0.joint_q, self.state_0.joint_qd, self.joint_map, self.robot_consts, self.actions,
+                cfg.action_scale, self.gain_factors, self.control.joint_f, self.torques,
             ])
             if sub % cfg.contacts.collision_interval == 0:
                 sc.pipeline.collide(self.state_0, sc.contacts)
@@ -395,8 +419,7 @@ class FallRecoveryEnv:
         ])
         if rigid:
             self._launch(randomization.apply_randomization_kernel, (n, sc.bodies_per_world), [
-                mask, sc.bodies_per_world, self.body_group, self.nominal_body_mass, self.nominal_body_inertia,
-                self.nominal_body_com, self.link_masses, self.com_offset,
+                mask, sc.bodies_per_world, self.nominal_bodies, self.link_masses, self.com_offset,
                 m.body_mass, m.body_inv_mass, m.body_inertia, m.body_inv_inertia, m.body_com,
             ])
             self._launch(randomization.apply_friction_kernel, (n, sc.robot_shapes), [
@@ -404,17 +427,14 @@ class FallRecoveryEnv:
             ])
             sc.solver.notify_model_changed(
                 newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES)
-        r = cfg.reset
         self._launch(resets.sample_pose_kernel, n, [
-            mask, seed, self.episode_index, self.levels, self.types, self.spawn_points, self.q_init,
-            self.q_lower, self.q_upper, r.joint_noise, math.radians(r.max_tilt_deg), r.spawn_xy_jitter,
-            self.policy_to_coord, self.policy_to_dof, sc.coord_stride, sc.dof_stride,
-            int(cfg.spawn_upright), self.q_stand, self.state_0.joint_q, self.state_0.joint_qd, self.spawn_z,
+            mask, seed, self.episode_index, self.levels, self.types, self.spawn_points, self.robot_consts,
+            self.joint_map, self.pose_params, self.state_0.joint_q, self.state_0.joint_qd, self.spawn_z,
         ])
         newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.world_mask)
         self._clearance(mask)
         self._launch(resets.drop_to_terrain_kernel, n, [
-            mask, seed, self.episode_index, r.max_drop, sc.coord_stride, self.clearance, self.state_0.joint_q,
+            mask, seed, self.episode_index, cfg.reset.max_drop, sc.coord_stride, self.clearance, self.state_0.joint_q,
         ])
         newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.world_mask)
         sc.solver.reset(self.state_0, world_mask=self.world_mask, flags=0)

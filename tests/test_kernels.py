@@ -8,6 +8,7 @@ import warp as wp
 
 from afr_newton.config import REWARD_TERMS, RewardWeights
 from afr_newton.kernels import actuation, height_map, observations, rewards, state, terminations
+from afr_newton.kernels.state import RobotConsts, make_struct
 
 DEV = "cpu"
 RNG = np.random.default_rng(1234)
@@ -15,6 +16,23 @@ RNG = np.random.default_rng(1234)
 
 def wpa(x, dtype=float):
     return wp.array(np.asarray(x, dtype=np.float32), dtype=dtype, device=DEV)
+
+
+def struct_of(cls, **values):
+    """An instance of the struct ``cls`` from NumPy values: arrays by the field's dtype, scalars as given."""
+    fields = {}
+    for name, v in values.items():
+        t = cls.vars[name].type
+        fields[name] = wp.array(np.asarray(v), dtype=t.dtype, device=DEV) if wp.types.is_array(t) else v
+    return make_struct(cls, **fields)
+
+
+def robot_consts(**given):
+    """RobotConsts for 12 joints: the given fields, zeros for the others (which the kernel under test ignores)."""
+    fields = {name: np.zeros(12, np.float32) for name in RobotConsts.vars if name != "nominal_height"}
+    fields["nominal_height"] = 0.32
+    fields.update(given)
+    return struct_of(RobotConsts, **fields)
 
 
 def random_quats(n):
@@ -138,11 +156,12 @@ def test_observation_kernel_matches_numpy():
     obs = wp.zeros((n, 42), dtype=float, device=DEV)
     grav = wp.zeros(n, dtype=wp.vec3, device=DEV)
     mask = wp.zeros(n, dtype=int, device=DEV)
+    scales = make_struct(observations.ObservationScales, ang_vel=0.25, gravity=1.0, dof_pos=1.0, dof_vel=0.05,
+                         action=1.0)
     wp.launch(
         observations.observation_kernel,
         dim=n,
-        inputs=[wpa(quat, wp.quat), wpa(ang, wp.vec3), wpa(q), wpa(qd), wpa(a), wpa(q0), 0.25, 1.0, 1.0, 0.05, 1.0,
-                mask, 0, obs, grav],
+        inputs=[wpa(quat, wp.quat), wpa(ang, wp.vec3), wpa(q), wpa(qd), wpa(a), wpa(q0), scales, mask, 0, obs, grav],
         device=DEV,
     )
     omega = quat_rotate_inv_np(quat, ang)
@@ -188,13 +207,10 @@ def test_pd_control_matches_numpy_and_clips():
     eff = np.tile(np.array([23.7, 23.7, 35.55], np.float32), 4)
     jf = wp.zeros(n * ds, dtype=float, device=DEV)
     tq = wp.zeros((n, nj), dtype=float, device=DEV)
-    wp.launch(
-        actuation.pd_control_kernel,
-        dim=(n, nj),
-        inputs=[wpa(joint_q), wpa(joint_qd), wp.array(p2c, dtype=int, device=DEV), wp.array(p2d, dtype=int, device=DEV),
-                cs, ds, wpa(act), wpa(q0), 0.5, wpa(kp), wpa(kd), wpa(gains), wpa(eff), jf, tq],
-        device=DEV,
-    )
+    joints = struct_of(state.JointMap, policy_to_coord=p2c, policy_to_dof=p2d, coord_stride=cs, dof_stride=ds)
+    robot = robot_consts(q_init=q0, kp=kp, kd=kd, effort_limit=eff)
+    wp.launch(actuation.pd_control_kernel, dim=(n, nj),
+              inputs=[wpa(joint_q), wpa(joint_qd), joints, robot, wpa(act), 0.5, wpa(gains), jf, tq], device=DEV)
     qv = joint_q.reshape(n, cs)[:, p2c]
     qdv = joint_qd.reshape(n, ds)[:, p2d]
     leg = np.arange(nj) // 3
@@ -244,14 +260,15 @@ def test_gather_robot_state_matches_numpy_and_flags_diverged_worlds():
     joint_qd[5, 0:3] = [0.0, 49.0, 0.0]
     joint_q[6, 3] = np.inf  # the base orientation
     joint_qd[7, 6 + ds - 7] = 1e9  # a coordinate outside the robot: not checked
-    outs = [wp.zeros(n, dtype=wp.vec3, device=DEV), wp.zeros(n, dtype=wp.quat, device=DEV),
-            wp.zeros(n, dtype=wp.vec3, device=DEV), wp.zeros(n, dtype=wp.vec3, device=DEV),
-            wp.zeros((n, nj), dtype=float, device=DEV), wp.zeros((n, nj), dtype=float, device=DEV),
-            wp.full(n, 7, dtype=int, device=DEV)]
+    pos, quat, v, omega = (wp.zeros(n, dtype=t, device=DEV) for t in (wp.vec3, wp.quat, wp.vec3, wp.vec3))
+    q, qd = wp.zeros((n, nj), dtype=float, device=DEV), wp.zeros((n, nj), dtype=float, device=DEV)
+    bad = wp.full(n, 7, dtype=int, device=DEV)
+    joints = struct_of(state.JointMap, policy_to_coord=7 + perm, policy_to_dof=6 + perm, coord_stride=cs, dof_stride=ds)
+    limits = make_struct(state.DivergenceBounds, joint_speed=bounds[0], base_speed=bounds[1],
+                         base_angular_speed=bounds[2])
     wp.launch(state.gather_robot_state_kernel, dim=n, device=DEV, inputs=[
-        wpa(joint_q.ravel()), wpa(joint_qd.ravel()), wp.array(7 + perm, dtype=int, device=DEV),
-        wp.array(6 + perm, dtype=int, device=DEV), cs, ds, *bounds, *outs])
-    pos, quat, v, omega, q, qd, bad = (o.numpy() for o in outs)
+        wpa(joint_q.ravel()), wpa(joint_qd.ravel()), joints, limits, pos, quat, v, omega, q, qd, bad])
+    pos, quat, v, omega, q, qd, bad = (o.numpy() for o in (pos, quat, v, omega, q, qd, bad))
 
     q_ref, qd_ref = joint_q[:, 7 + perm], joint_qd[:, 6 + perm]
     nonfinite_ref = (~np.isfinite(joint_q[:, :7]).all(1) | ~np.isfinite(joint_qd[:, :6]).all(1)

@@ -13,6 +13,7 @@ import warp as wp
 from afr_newton import urdf
 from afr_newton.config import PPOCfg
 from afr_newton.kernels import observations
+from afr_newton.kernels.state import make_struct
 from afr_newton.ppo import PPO
 from afr_newton.robots import ROBOTS, get_robot
 from afr_newton.storage import RolloutStorage
@@ -99,6 +100,8 @@ def test_the_observation_of_a_mirrored_state_is_the_mirrored_observation():
     jm = joint_mirror()
     states = [(quat, omega_w, q, qd, a),
               (_quat_mirror(quat), -REFLECT * omega_w, mirrored(q, jm), mirrored(qd, jm), mirrored(a, jm))]
+    scales = make_struct(observations.ObservationScales, ang_vel=0.25, gravity=1.0, dof_pos=1.0, dof_vel=0.05,
+                         action=1.0)
     out = []
     for qt, om, qq, qqd, aa in states:
         def arr(x, dtype=float):
@@ -106,8 +109,8 @@ def test_the_observation_of_a_mirrored_state_is_the_mirrored_observation():
         obs = wp.zeros((n, NUM_OBS), dtype=float, device="cpu")
         grav = wp.zeros(n, dtype=wp.vec3, device="cpu")
         wp.launch(observations.observation_kernel, dim=n,
-                  inputs=[arr(qt, wp.quat), arr(om, wp.vec3), arr(qq), arr(qqd), arr(aa), arr(q0), 0.25, 1.0, 1.0,
-                          0.05, 1.0, wp.zeros(n, dtype=int, device="cpu"), 0, obs, grav], device="cpu")
+                  inputs=[arr(qt, wp.quat), arr(om, wp.vec3), arr(qq), arr(qqd), arr(aa), arr(q0), scales,
+                          wp.zeros(n, dtype=int, device="cpu"), 0, obs, grav], device="cpu")
         out.append(torch.from_numpy(obs.numpy()))
     m = Mirror.for_robot(spec)
     torch.testing.assert_close(out[1], m.observations(out[0]), atol=2e-5, rtol=0)

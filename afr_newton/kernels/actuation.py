@@ -2,6 +2,8 @@
 
 import warp as wp
 
+from .state import JointMap, RobotConsts
+
 
 @wp.kernel
 def process_actions_kernel(
@@ -37,17 +39,11 @@ def pd_torque(
 def pd_control_kernel(
     joint_q: wp.array[float],
     joint_qd: wp.array[float],
-    policy_to_coord: wp.array[int],
-    policy_to_dof: wp.array[int],
-    coord_stride: int,
-    dof_stride: int,
+    joints: JointMap,
+    robot: RobotConsts,
     actions: wp.array2d[float],
-    q_init: wp.array[float],
     action_scale: float,
-    kp: wp.array[float],
-    kd: wp.array[float],
     gain_factors: wp.array2d[float],
-    effort_limit: wp.array[float],
     # outputs
     joint_f: wp.array[float],
     torques: wp.array2d[float],
@@ -57,18 +53,19 @@ def pd_control_kernel(
     joint forces Newton applies and the applied torques (for rewards and torque plots)."""
     w, j = wp.tid()
     leg = j // 3
-    qv = joint_q[w * coord_stride + policy_to_coord[j]]
-    qdv = joint_qd[w * dof_stride + policy_to_dof[j]]
+    dof = w * joints.dof_stride + joints.policy_to_dof[j]
+    qv = joint_q[w * joints.coord_stride + joints.policy_to_coord[j]]
+    qdv = joint_qd[dof]
     if not (wp.isfinite(qv) and wp.isfinite(qdv)):
-        qv = q_init[j]
+        qv = robot.q_init[j]
         qdv = 0.0
-    q_target = q_init[j] + action_scale * actions[w, j]
+    q_target = robot.q_init[j] + action_scale * actions[w, j]
     tau = pd_torque(
         q_target, qv, qdv,
-        kp[j] * gain_factors[w, 3 * leg + 0],
-        kd[j] * gain_factors[w, 3 * leg + 1],
+        robot.kp[j] * gain_factors[w, 3 * leg + 0],
+        robot.kd[j] * gain_factors[w, 3 * leg + 1],
         gain_factors[w, 3 * leg + 2],
-        effort_limit[j],
+        robot.effort_limit[j],
     )
-    joint_f[w * dof_stride + policy_to_dof[j]] = tau
+    joint_f[dof] = tau
     torques[w, j] = tau

@@ -14,6 +14,17 @@ HEIGHT_DIM = 187
 CRITIC_DIM = OBS_DIM + ETA_DIM + HEIGHT_DIM
 
 
+@wp.struct
+class ObservationScales:
+    """The factors o_t's parts are multiplied by (config.ObsScales)."""
+
+    ang_vel: float
+    gravity: float
+    dof_pos: float
+    dof_vel: float
+    action: float
+
+
 @wp.func
 def projected_gravity(quat: wp.quat) -> wp.vec3:
     """Unit gravity direction (0, 0, -1) seen in the base frame."""
@@ -28,11 +39,7 @@ def observation_kernel(
     qd: wp.array2d[float],
     actions: wp.array2d[float],
     q_init: wp.array[float],
-    scale_ang_vel: float,
-    scale_gravity: float,
-    scale_dof_pos: float,
-    scale_dof_vel: float,
-    scale_action: float,
+    scales: ObservationScales,
     mask: wp.array[int],
     use_mask: int,
     # outputs
@@ -49,13 +56,13 @@ def observation_kernel(
     g = projected_gravity(quat)
     gravity_b[w] = g
     for k in range(3):
-        obs[w, k] = omega[k] * scale_ang_vel
-        obs[w, 3 + k] = g[k] * scale_gravity
+        obs[w, k] = omega[k] * scales.ang_vel
+        obs[w, 3 + k] = g[k] * scales.gravity
     n = q.shape[1]
     for j in range(n):
-        obs[w, 6 + j] = (q[w, j] - q_init[j]) * scale_dof_pos
-        obs[w, 6 + n + j] = qd[w, j] * scale_dof_vel
-        obs[w, 6 + 2 * n + j] = actions[w, j] * scale_action
+        obs[w, 6 + j] = (q[w, j] - q_init[j]) * scales.dof_pos
+        obs[w, 6 + n + j] = qd[w, j] * scales.dof_vel
+        obs[w, 6 + 2 * n + j] = actions[w, j] * scales.action
 
 
 @wp.kernel

@@ -29,6 +29,16 @@ class RandomizationRanges:
     use_calf: int
 
 
+@wp.struct
+class NominalBodies:
+    """The robot's links as built, one entry per body of a world: what randomized masses scale."""
+
+    group: wp.array[int]  # GROUP_* of each body, -1 for a body that is not randomized
+    mass: wp.array[float]  # [kg]
+    inertia: wp.array[wp.mat33]  # [kg m^2]
+    com: wp.array[wp.vec3]  # [m], body frame
+
+
 @wp.func
 def lerp_range(u: float, r: wp.vec2) -> float:
     """Map u in [0, 1) onto [r0, r1]. (Random draws stay in the kernel body: Warp passes the RNG state
@@ -101,10 +111,7 @@ def sample_randomization_kernel(
 def apply_randomization_kernel(
     mask: wp.array[int],
     bodies_per_world: int,
-    body_group: wp.array[int],
-    nominal_body_mass: wp.array[float],
-    nominal_body_inertia: wp.array[wp.mat33],
-    nominal_body_com: wp.array[wp.vec3],
+    nominal: NominalBodies,
     link_masses: wp.array2d[float],
     com_offset: wp.array[wp.vec3],
     # outputs
@@ -119,19 +126,19 @@ def apply_randomization_kernel(
     w, b = wp.tid()
     if mask[w] == 0:
         return
-    grp = body_group[b]
+    grp = nominal.group[b]
     i = w * bodies_per_world + b
     if grp < 0:
         return
     m = link_masses[w, grp]
-    ratio = m / nominal_body_mass[b]
-    inertia = nominal_body_inertia[b] * ratio
+    ratio = m / nominal.mass[b]
+    inertia = nominal.inertia[b] * ratio
     body_mass[i] = m
     body_inv_mass[i] = 1.0 / m
     body_inertia[i] = inertia
     body_inv_inertia[i] = wp.inverse(inertia)
     if grp == GROUP_TRUNK:
-        body_com[i] = nominal_body_com[b] + com_offset[w]
+        body_com[i] = nominal.com[b] + com_offset[w]
 
 
 @wp.kernel

@@ -3,11 +3,22 @@
 import warp as wp
 
 from .height_map import surface_z
+from .state import JointMap, RobotConsts
 
 GEO_SPHERE = wp.constant(3)
 GEO_CAPSULE = wp.constant(4)
 GEO_CYLINDER = wp.constant(6)
 GEO_BOX = wp.constant(7)
+
+
+@wp.struct
+class PoseParams:
+    """How a start pose is drawn (config.ResetCfg, EnvCfg.spawn_upright)."""
+
+    joint_noise: float  # joints uniform within +-this of q_init [rad]
+    max_tilt: float  # tilt of the upside-down base away from exactly supine, up to [rad]
+    xy_jitter: float  # around the chosen spawn point [m]
+    spawn_upright: int  # != 0: level, in q_stand (tests and play)
 
 
 @wp.kernel
@@ -54,28 +65,19 @@ def sample_pose_kernel(
     levels: wp.array[int],
     types: wp.array[int],
     spawn_points: wp.array3d[wp.vec3],
-    q_init: wp.array[float],
-    q_lower: wp.array[float],
-    q_upper: wp.array[float],
-    joint_noise: float,
-    max_tilt: float,
-    xy_jitter: float,
-    policy_to_coord: wp.array[int],
-    policy_to_dof: wp.array[int],
-    coord_stride: int,
-    dof_stride: int,
-    spawn_upright: int,
-    upright_q: wp.array[float],
+    robot: RobotConsts,
+    joints: JointMap,
+    pose: PoseParams,
     # outputs
     joint_q: wp.array[float],
     joint_qd: wp.array[float],
     spawn_z: wp.array[float],
 ):
-    """A fallen start: base upside down (rotated pi about its x axis), tilted by up to ``max_tilt``
-    [rad] about a random horizontal axis, random yaw; joints uniform within +-``joint_noise`` of
+    """A fallen start: base upside down (rotated pi about its x axis), tilted by up to ``pose.max_tilt``
+    [rad] about a random horizontal axis, random yaw; joints uniform within +-``pose.joint_noise`` of
     q_init, clipped to the limits; zero velocity. Placed 1 m above a random spawn point of the world's
-    tile; ``drop_to_terrain_kernel`` then lowers it. With ``spawn_upright`` the robot starts level in the
-    pose ``upright_q`` instead (tests and play)."""
+    tile; ``drop_to_terrain_kernel`` then lowers it. With ``pose.spawn_upright`` the robot starts level in
+    the pose q_stand instead (tests and play)."""
     w = wp.tid()
     if mask[w] == 0:
         return
@@ -83,19 +85,19 @@ def sample_pose_kernel(
     npts = spawn_points.shape[2]
     k = wp.min(wp.int32(wp.randf(rng) * float(npts)), npts - 1)
     p = spawn_points[levels[w], types[w], k]
-    x = p[0] + xy_jitter * (2.0 * wp.randf(rng) - 1.0)
-    y = p[1] + xy_jitter * (2.0 * wp.randf(rng) - 1.0)
+    x = p[0] + pose.xy_jitter * (2.0 * wp.randf(rng) - 1.0)
+    y = p[1] + pose.xy_jitter * (2.0 * wp.randf(rng) - 1.0)
     yaw = 2.0 * wp.pi * wp.randf(rng)
-    tilt = max_tilt * wp.randf(rng)
+    tilt = pose.max_tilt * wp.randf(rng)
     axis_angle = 2.0 * wp.pi * wp.randf(rng)
     q_yaw = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
     q_tilt = wp.quat_from_axis_angle(wp.vec3(wp.cos(axis_angle), wp.sin(axis_angle), 0.0), tilt)
     q_flip = wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), wp.pi)
     rot = q_yaw * q_tilt * q_flip
-    if spawn_upright != 0:
+    if pose.spawn_upright != 0:
         rot = q_yaw
-    c0 = w * coord_stride
-    d0 = w * dof_stride
+    c0 = w * joints.coord_stride
+    d0 = w * joints.dof_stride
     joint_q[c0 + 0] = x
     joint_q[c0 + 1] = y
     joint_q[c0 + 2] = p[2] + 1.0
@@ -105,13 +107,13 @@ def sample_pose_kernel(
     joint_q[c0 + 6] = rot[3]
     for k6 in range(6):
         joint_qd[d0 + k6] = 0.0
-    for j in range(q_init.shape[0]):
+    for j in range(robot.q_init.shape[0]):
         u = 2.0 * wp.randf(rng) - 1.0
-        qj = q_init[j] + joint_noise * u
-        if spawn_upright != 0:
-            qj = upright_q[j]
-        joint_q[c0 + policy_to_coord[j]] = wp.clamp(qj, q_lower[j], q_upper[j])
-        joint_qd[d0 + policy_to_dof[j]] = 0.0
+        qj = robot.q_init[j] + pose.joint_noise * u
+        if pose.spawn_upright != 0:
+            qj = robot.q_stand[j]
+        joint_q[c0 + joints.policy_to_coord[j]] = wp.clamp(qj, robot.q_lower[j], robot.q_upper[j])
+        joint_qd[d0 + joints.policy_to_dof[j]] = 0.0
     spawn_z[w] = p[2]
 
 

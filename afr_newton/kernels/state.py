@@ -1,4 +1,9 @@
-"""Gather each world's robot state from Newton's flat generalized coordinates into world-major arrays."""
+"""The robot's per-world state: gathered from Newton's flat generalized coordinates into world-major arrays,
+and the structs through which the kernels read it.
+
+A struct holds array references (and scalars); the env builds each instance once, and a CUDA graph records
+it by value, so a value that changes after capture lives in an array the struct points to.
+"""
 
 import warp as wp
 
@@ -7,17 +12,60 @@ NONFINITE = wp.constant(1)  # its state holds a non-finite number
 DIVERGED = wp.constant(2)  # finite, but moving faster than the divergence bounds (SolverCfg)
 
 
+@wp.struct
+class RobotConsts:
+    """Per-joint constants of the robot (its RobotSpec), policy joint order."""
+
+    q_init: wp.array[float]  # default pose, the action offset [rad]
+    q_stand: wp.array[float]  # standing pose [rad]
+    q_lower: wp.array[float]  # URDF position limits [rad]
+    q_upper: wp.array[float]
+    soft_lower: wp.array[float]  # RewardParams.soft_position_fraction of the URDF range [rad]
+    soft_upper: wp.array[float]
+    qd_max: wp.array[float]  # URDF velocity limits [rad/s]
+    kp: wp.array[float]  # PD gains [N m / rad], [N m s / rad]
+    kd: wp.array[float]
+    effort_limit: wp.array[float]  # [N m]
+    nominal_height: float  # base height when standing in q_stand [m]
+
+
+@wp.struct
+class JointMap:
+    """Where the policy-order joints sit in Newton's flat per-world coordinates and dofs."""
+
+    policy_to_coord: wp.array[int]
+    policy_to_dof: wp.array[int]
+    coord_stride: int  # joint_q entries per world
+    dof_stride: int  # joint_qd entries per world
+
+
+@wp.struct
+class DivergenceBounds:
+    """Speeds past which a finite world counts as diverged (SolverCfg)."""
+
+    joint_speed: float  # any joint [rad/s]
+    base_speed: float  # [m/s]
+    base_angular_speed: float  # [rad/s]
+
+
+def make_struct(cls, **fields):
+    """An instance of the ``@wp.struct`` ``cls`` with every field set (a missing array would be a null pointer)."""
+    names = set(cls.vars)
+    if set(fields) != names:
+        missing, unknown = sorted(names - set(fields)), sorted(set(fields) - names)
+        raise ValueError(f"{cls.key}: missing fields {missing}, unknown fields {unknown}")
+    s = cls()
+    for name, value in fields.items():
+        setattr(s, name, value)
+    return s
+
+
 @wp.kernel
 def gather_robot_state_kernel(
     joint_q: wp.array[float],
     joint_qd: wp.array[float],
-    policy_to_coord: wp.array[int],
-    policy_to_dof: wp.array[int],
-    coord_stride: int,
-    dof_stride: int,
-    max_joint_speed: float,
-    max_base_speed: float,
-    max_base_angular_speed: float,
+    joints: JointMap,
+    bounds: DivergenceBounds,
     # outputs
     base_pos: wp.array[wp.vec3],
     base_quat: wp.array[wp.quat],
@@ -31,11 +79,10 @@ def gather_robot_state_kernel(
     velocity, joint positions [rad] and velocities [rad/s] in policy order. A world that has diverged gets
     a nonzero ``nonfinite`` and a harmless upright placeholder (never fed onward): ``NONFINITE`` when its
     state holds a non-finite number, ``DIVERGED`` when it is finite but a joint speed, base speed or base
-    angular speed is past ``max_joint_speed`` [rad/s], ``max_base_speed`` [m/s] or
-    ``max_base_angular_speed`` [rad/s] (a solver blow-up that is still finite)."""
+    angular speed is past ``bounds`` (a solver blow-up that is still finite)."""
     w = wp.tid()
-    c0 = w * coord_stride
-    d0 = w * dof_stride
+    c0 = w * joints.coord_stride
+    d0 = w * joints.dof_stride
     finite = bool(True)
     fast = bool(False)
     for k in range(7):
@@ -45,15 +92,15 @@ def gather_robot_state_kernel(
         if not wp.isfinite(joint_qd[d0 + k]):
             finite = False
     for j in range(q.shape[1]):
-        qd_j = joint_qd[d0 + policy_to_dof[j]]
-        if not (wp.isfinite(joint_q[c0 + policy_to_coord[j]]) and wp.isfinite(qd_j)):
+        qd_j = joint_qd[d0 + joints.policy_to_dof[j]]
+        if not (wp.isfinite(joint_q[c0 + joints.policy_to_coord[j]]) and wp.isfinite(qd_j)):
             finite = False
-        elif wp.abs(qd_j) > max_joint_speed:
+        elif wp.abs(qd_j) > bounds.joint_speed:
             fast = True
     if finite:
         v = wp.vec3(joint_qd[d0 + 0], joint_qd[d0 + 1], joint_qd[d0 + 2])
         omega = wp.vec3(joint_qd[d0 + 3], joint_qd[d0 + 4], joint_qd[d0 + 5])
-        if wp.length(v) > max_base_speed or wp.length(omega) > max_base_angular_speed:
+        if wp.length(v) > bounds.base_speed or wp.length(omega) > bounds.base_angular_speed:
             fast = True
     if not finite or fast:
         nonfinite[w] = wp.where(finite, DIVERGED, NONFINITE)
@@ -72,5 +119,5 @@ def gather_robot_state_kernel(
     base_lin_vel[w] = wp.vec3(joint_qd[d0 + 0], joint_qd[d0 + 1], joint_qd[d0 + 2])
     base_ang_vel[w] = wp.vec3(joint_qd[d0 + 3], joint_qd[d0 + 4], joint_qd[d0 + 5])
     for j in range(q.shape[1]):
-        q[w, j] = joint_q[c0 + policy_to_coord[j]]
-        qd[w, j] = joint_qd[d0 + policy_to_dof[j]]
+        q[w, j] = joint_q[c0 + joints.policy_to_coord[j]]
+        qd[w, j] = joint_qd[d0 + joints.policy_to_dof[j]]
