@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 
 @dataclass
 class RewardWeights:
-    """Weights w_i of the 13 reward terms, Table I of the paper. Order is the column order of the
-    reward tensor ``info["reward_terms"]`` (see ``REWARD_TERMS``)."""
+    """Weights w_i of the 13 reward terms, Table I of the paper: one field per term of ``kernels/rewards.py``'s
+    table, by its name and in its order (the column order of ``info["reward_terms"]``)."""
 
     base_orientation: float = -0.5  # g_xy^2
     upright_orientation: float = 6.0  # exp(-(g_z + 1)^2 / (2 eps^2))
@@ -39,12 +39,6 @@ class RewardWeights:
     angular_velocity_limit: float = -0.1  # sum_j clip(|qd_j| - 0.8 qd_max_j, 0, 1)
     action_smoothing: float = -0.05  # ||a_t - a_{t-1}||^2 + ||a_t - 2 a_{t-1} + a_{t-2}||^2
 
-
-REWARD_TERMS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(RewardWeights))
-#: The Motor Control and Motion Smoothness terms of Table I: what the penalty curriculum scales.
-PENALTY_CURRICULUM_TERMS: tuple[str, ...] = (
-    "action", "joint_torques", "joint_acceleration", "joint_velocity", "angular_velocity_limit", "action_smoothing",
-)
 
 
 @dataclass
@@ -77,7 +71,7 @@ class RewardParams:
     # Contact-force threshold for "foot in contact" and "trunk touches", N.
     contact_force_threshold: float = 1.0
     # Penalty curriculum (not in the paper; the curriculum factor k_c of Hwangbo et al. 2019 and of Lee et
-    # al. 2019, a quadruped recovery controller): in training iteration j the PENALTY_CURRICULUM_TERMS
+    # al. 2019, a quadruped recovery controller): in training iteration j the kernels.rewards.PENALTY_CURRICULUM_TERMS
     # weights are multiplied by k_c = start ** (rate ** j), which rises from ``start`` towards 1
     # (k_{j+1} = k_j ** rate): 0.1 -> 0.43 at iteration 200, 0.83 at 500, 0.985 at 1000, so a 1500-iteration
     # run ends on Table I's weights. start = 1 keeps Table I's weights throughout; with it, no CPU A/B

@@ -25,12 +25,12 @@ Spec (the paper's Method and Experiments sections; issue 2's readings):
   foot contact forces (12): per foot the world-frame force [N]];
   h: 17 x 11 points at 0.1 m around the base, yaw-aligned, x-major, terrain height minus base height
   [m] clipped to +-1 m and scaled by 5.
-- Reward: the 13 terms of Table I (``kernels/rewards.py``), weighted, times dt.
+- Reward: the K = 13 terms of Table I (the table of ``kernels/rewards.py``), weighted, times dt.
 
 ``step`` returns ``obs, critic_state, rewards, dones, info``; the tensors are views of the env's buffers
 (overwritten by the next step: copy what you keep). ``info`` holds ``obs_history``, ``time_outs``
 (1.0 where the episode ended by time-out or success: both bootstrap), ``successes``, ``recovery_time``
-[s] (valid where successes), ``reward_terms`` (N, 13), ``episode_sums`` (N, 13; valid where done),
+[s] (valid where successes), ``reward_terms`` (N, K), ``episode_sums`` (N, K; valid where done),
 ``terminal_critic_state`` (the critic state before the reset, for bootstrapping), ``terminal_gravity``
 and ``terminal_base_height`` (how an episode that ended this step ended; ``gravity`` and ``base_height``
 already show the reset world's new start), ``levels``,
@@ -50,7 +50,7 @@ import warp as wp
 import newton
 
 from . import default_device
-from .config import PENALTY_CURRICULUM_TERMS, REWARD_TERMS, EnvCfg
+from .config import EnvCfg
 from .kernels import (actuation, collision_zones, contacts, height_map, observations, randomization, resets, rewards,
                       state, terminations)
 from .kernels.observations import CRITIC_DIM, ETA_DIM, HEIGHT_DIM, OBS_DIM
@@ -122,6 +122,9 @@ class FallRecoveryEnv:
         self.policy_dt = cfg.policy_dt
         self.max_episode_length = cfg.episode_length
         self.terrain = terrain or TerrainGrid.build(cfg.terrain)
+        # the reward term table as it is now (kernels/rewards.py)
+        self.reward_table = rewards.TERMS
+        self.reward_term_names = tuple(t.name for t in self.reward_table)  # columns of info["reward_terms"]
         with wp.ScopedDevice(self.device):
             self.scene: Scene = build_scene(cfg, self.spec, self.terrain, self.device)
             self._allocate()
@@ -167,8 +170,7 @@ class FallRecoveryEnv:
         self.q_upper = arr(hi)
         self.soft_lower = arr(mid - half)
         self.soft_upper = arr(mid + half)
-        w = cfg.rewards
-        self.reward_weights = arr([getattr(w, name) for name in REWARD_TERMS])
+        self.reward_weights = arr(rewards.term_weights(self.reward_table, cfg.rewards))
         self.penalty_scale = 1.0  # see set_penalty_scale
 
         # actions and torques
@@ -208,10 +210,11 @@ class FallRecoveryEnv:
         self.terminal_base_height = z(n)
         self.height_points = wp.array(height_map.height_map_points(), dtype=wp.vec2, device=dev)
         # rewards / terminations
-        self.terms = z(n, len(REWARD_TERMS))
+        nt = len(self.reward_table)
+        self.terms = z(n, nt)
         self.reward = z(n)
-        self.episode_sums = z(n, len(REWARD_TERMS))
-        self.final_sums = z(n, len(REWARD_TERMS))
+        self.episode_sums = z(n, nt)
+        self.final_sums = z(n, nt)
         self.episode_step = z(n, dtype=int)
         self.episode_start = z(n, dtype=int)  # > 0 only in a first episode started part-way (init_at_random_ep_len)
         self.stand_count = z(n, dtype=int)
@@ -268,7 +271,12 @@ class FallRecoveryEnv:
         """The structs the kernels read, built once: they point at the buffers above (a CUDA graph records
         them by value; what changes later, such as the penalty-scaled weights, is written into those buffers)."""
         cfg, spec, sc = self.cfg, self.spec, self.scene
-        r = cfg.reset
+        rp, r = cfg.reward_params, cfg.reset
+        self.step_state = state.make_struct(
+            state.StepState, gravity_b=self.gravity_b, base_height=self.base_height, base_lin_vel=self.base_lin_vel,
+            base_ang_vel=self.base_ang_vel, q=self.q, qd=self.qd, qd_prev=self.qd_prev, torques=self.torques,
+            actions=self.actions, actions_prev=self.actions_prev, actions_prev2=self.actions_prev2,
+            foot_contact=self.foot_contact, trunk_contact=self.trunk_contact, nonfinite=self.nonfinite)
         self.robot_consts = state.make_struct(
             state.RobotConsts, q_init=self.q_init, q_stand=self.q_stand, q_lower=self.q_lower, q_upper=self.q_upper,
             soft_lower=self.soft_lower, soft_upper=self.soft_upper, qd_max=self.qd_max, kp=self.kp, kd=self.kd,
@@ -284,6 +292,12 @@ class FallRecoveryEnv:
         self.obs_scales = state.make_struct(
             observations.ObservationScales, ang_vel=o.ang_vel, gravity=o.gravity, dof_pos=o.dof_pos,
             dof_vel=o.dof_vel, action=o.action)
+        self.reward_coeffs = state.make_struct(
+            rewards.RewardCoeffs, weights=self.reward_weights, upright_epsilon=rp.upright_epsilon,
+            target_height_sigma=rp.target_height_sigma, target_posture_sigma=rp.target_posture_sigma,
+            joint_velocity_soft_fraction=rp.joint_velocity_soft_fraction,
+            joint_velocity_excess_clip=rp.joint_velocity_excess_clip, dt=cfg.policy_dt,
+            scale=cfg.policy_dt if rp.scale_by_dt else 1.0, only_positive=int(rp.only_positive_rewards))
         self.pose_params = state.make_struct(
             resets.PoseParams, joint_noise=r.joint_noise, max_tilt=math.radians(r.max_tilt_deg),
             xy_jitter=r.spawn_xy_jitter, spawn_upright=int(cfg.spawn_upright))
@@ -495,8 +509,7 @@ class FallRecoveryEnv:
 
     def _step_device(self) -> None:
         """Everything of one policy step, on the device, with no host synchronisation (graph-capturable)."""
-        cfg, rp, sc = self.cfg, self.cfg.reward_params, self.cfg.success
-        n = self.num_envs
+        cfg, sc, n = self.cfg, self.cfg.success, self.num_envs
         self._launch(actuation.process_actions_kernel, (n, self.num_actions), [
             self.actions_in, self.actions, self.actions_prev, self.actions_prev2, self.nonfinite_actions,
         ])
@@ -516,15 +529,9 @@ class FallRecoveryEnv:
             sc.min_height_fraction * self.spec.nominal_height, self.promote,
         ])
         self._launch(_valid_kernel, n, [self.nonfinite, self.valid])
-        self._launch(rewards.reward_kernel, n, [
-            self.gravity_b, self.base_height, self.foot_contact, self.trunk_contact, self.q, self.qd, self.qd_prev,
-            self.torques, self.actions, self.actions_prev, self.actions_prev2, self.q_stand, self.soft_lower,
-            self.soft_upper, self.qd_max, self.reward_weights, rp.upright_epsilon, self.spec.nominal_height,
-            rp.target_height_sigma, rp.target_posture_sigma, rp.joint_velocity_soft_fraction,
-            rp.joint_velocity_excess_clip, cfg.policy_dt, cfg.policy_dt if rp.scale_by_dt else 1.0,
-            int(rp.only_positive_rewards), self.valid, self.terms, self.reward, self.episode_sums,
-        ])
-        self._launch(_record_episode_kernel, (n, len(REWARD_TERMS)), [self.done, self.episode_sums, self.final_sums])
+        rewards.launch_rewards(self.reward_table, self.step_state, self.robot_consts, self.reward_coeffs, self.valid,
+                               self.terms, self.reward, self.episode_sums, device=self.device)
+        self._launch(_record_episode_kernel, self.final_sums.shape, [self.done, self.episode_sums, self.final_sums])
         wp.copy(self.terminal_critic, self.critic)
         wp.copy(self.terminal_gravity, self.gravity_b)
         wp.copy(self.terminal_base_height, self.base_height)
@@ -688,13 +695,11 @@ class FallRecoveryEnv:
             self._observe_new_episodes(mask)
 
     def set_penalty_scale(self, k: float) -> None:
-        """From the next step on, weight the PENALTY_CURRICULUM_TERMS of Table I by k x their configured
-        weight (0 < k <= 1; 1 restores them). Written in place, so captured graphs see it."""
+        """From the next step on, weight the penalty-curriculum terms of the reward table by k x their
+        configured weight (0 < k <= 1; 1 restores them). Written in place, so captured graphs see it."""
         if not 0.0 < k <= 1.0:
             raise ValueError(f"penalty scale must be in (0, 1], got {k!r}")
-        w = self.cfg.rewards
-        weights = [getattr(w, n) * (k if n in PENALTY_CURRICULUM_TERMS else 1.0) for n in REWARD_TERMS]
-        self.reward_weights.assign(np.asarray(weights, dtype=np.float32))
+        self.reward_weights.assign(rewards.term_weights(self.reward_table, self.cfg.rewards, k))
         self.penalty_scale = float(k)
 
     def lowest_clearance(self) -> np.ndarray:

@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from .config import REWARD_TERMS, TrainCfg, to_dict, train_cfg_from_dict
+from .config import TrainCfg, to_dict, train_cfg_from_dict
 from .exploration import exploration_noise, noise_correlation_at
 from .networks import ActorCritic
 from .ppo import PPO
@@ -55,12 +55,14 @@ def build_actor_critic(cfg: TrainCfg, env, device) -> ActorCritic:
 
 
 class EpisodeStats:
-    """Device-side accumulators of finished episodes over one iteration."""
+    """Device-side accumulators of finished episodes over one iteration; ``term_names`` are the env's reward
+    columns (``env.reward_term_names``)."""
 
-    def __init__(self, num_types: int, device):
+    def __init__(self, num_types: int, device, term_names: tuple[str, ...]):
         self.num_types = num_types
         self.device = device
-        nt = len(REWARD_TERMS)
+        self.term_names = tuple(term_names)
+        nt = len(self.term_names)
         # [episodes, successes, recovery time sum, upright at end, steps, reward sum, term sums..., per type ...]
         self.buf = torch.zeros(6 + nt + 2 * num_types, device=device, dtype=torch.float64)
 
@@ -68,7 +70,7 @@ class EpisodeStats:
         self.buf.zero_()
 
     def add_step(self, rewards, dones, info, upright_gravity_z: float):
-        nt = len(REWARD_TERMS)
+        nt = len(self.term_names)
         d = (dones & ~info["nonfinite"]).to(torch.float64)  # non-finite resets are not episodes
         succ = info["successes"].to(torch.float64) * d
         g = info["terminal_gravity"]  # the pose the episode ended in, not the new start
@@ -87,7 +89,7 @@ class EpisodeStats:
         b[o + self.num_types:o + 2 * self.num_types].index_add_(0, types, succ)
 
     def summary(self, type_names) -> dict[str, float]:
-        nt = len(REWARD_TERMS)
+        nt = len(self.term_names)
         v = self.buf.cpu().numpy()
         episodes = max(v[0], 1.0)
         out = {
@@ -97,7 +99,7 @@ class EpisodeStats:
             "upright_fraction": float(v[3] / episodes),
             "mean_reward": float(v[5] / max(v[4], 1.0)),
         }
-        for k, name in enumerate(REWARD_TERMS):
+        for k, name in enumerate(self.term_names):
             out[f"reward/{name}"] = float(v[6 + k] / episodes)
         o = 6 + nt
         for k, name in enumerate(type_names):
@@ -124,7 +126,7 @@ class OnPolicyRunner:
                        mirror=Mirror.for_robot(env.spec, self.device) if cfg.ppo.symmetry_loss_coef > 0 else None)
         self.storage = RolloutStorage(env.num_envs, cfg.ppo.num_steps_per_env, env.num_obs * env.history_length,
                                       env.num_critic_obs, env.num_actions, self.device)
-        self.stats = EpisodeStats(len(env.terrain.types), self.device)
+        self.stats = EpisodeStats(len(env.terrain.types), self.device, env.reward_term_names)
         self.noise = exploration_noise(env.num_envs, env.num_actions, cfg.ppo.noise_correlation, self.device)
         self._actions = torch.zeros(env.num_envs, env.num_actions, device=self.device)  # a_t, fixed buffer
         self._slot = torch.zeros(1, dtype=torch.long, device=self.device)  # the storage step being written

@@ -29,9 +29,10 @@ from afr_newton import quiet_warp
 
 quiet_warp()
 
-from afr_newton.config import PENALTY_CURRICULUM_TERMS, REWARD_TERMS, TerrainCfg, TrainCfg, apply_override  # noqa: E402
+from afr_newton.config import TerrainCfg, TrainCfg, apply_override  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
 from afr_newton.exploration import CorrelatedNoise  # noqa: E402
+from afr_newton.kernels.rewards import PENALTY_CURRICULUM_TERMS, REWARD_TERMS  # noqa: E402
 
 
 def broken_worlds(env: FallRecoveryEnv) -> int:

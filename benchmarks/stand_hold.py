@@ -32,8 +32,9 @@ from afr_newton import quiet_warp
 
 quiet_warp()
 
-from afr_newton.config import REWARD_TERMS, TerrainCfg, TrainCfg, apply_override, randomization_preset  # noqa: E402
+from afr_newton.config import TerrainCfg, TrainCfg, apply_override, randomization_preset  # noqa: E402
 from afr_newton.env import FallRecoveryEnv  # noqa: E402
+from afr_newton.kernels.rewards import REWARD_TERMS  # noqa: E402
 
 
 def main() -> None:

@@ -6,11 +6,15 @@ import math
 import numpy as np
 import pytest
 import torch
+import warp as wp
 from conftest import flat_cfg
+from test_kernels import CONSTANT_TERM
 
 from afr_newton.config import EnvCfg, Range, TerrainCfg, randomization_preset
 from afr_newton.env import ContactOverflowError, FallRecoveryEnv
+from afr_newton.kernels import rewards
 from afr_newton.kernels.observations import CRITIC_DIM, OBS_DIM
+from afr_newton.runner import EpisodeStats
 
 ETA = slice(OBS_DIM, OBS_DIM + 36)
 
@@ -38,7 +42,7 @@ def test_upright_at_rest_frames_and_shapes(stand_env):
     np.testing.assert_allclose(hist.view(5, 5, OBS_DIM).numpy(), np.repeat(obs.numpy()[:, None], 5, axis=1))
     _, _, r, d, info = env.step(env.actions_for_pose(env.spec.q_stand))
     assert r.shape == (5,) and d.shape == (5,) and d.dtype == torch.bool
-    assert info["reward_terms"].shape == (5, 13) and info["torques"].shape == (5, 12)
+    assert info["reward_terms"].shape == (5, len(env.reward_term_names)) == (5, 13) and info["torques"].shape == (5, 12)
     np.testing.assert_allclose(info["reward_terms"].sum(1).numpy(), r.numpy(), rtol=1e-5, atol=1e-6)
     # standing (once the rear feet, a little shorter in the stand pose, have touched down): all four
     # feet in contact, with upward forces of about the robot's weight in total
@@ -366,6 +370,49 @@ def test_state_dict_is_a_snapshot_that_restores_the_step(dr_env):
     for a, b in zip(first, (critic, reward, env.history_t), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
     env.reset()
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda:0", marks=pytest.mark.skipif(
+    not wp.is_cuda_available(), reason="CUDA graphs need a GPU"))])
+def test_penalty_scale_set_after_the_structs_and_graphs_exist_changes_the_next_step(device):
+    """The reward kernel reads its weights through a struct built once (recorded by value in the CUDA graph):
+    set_penalty_scale writes the weights array it points to, so the next step, replayed from a graph recorded
+    before, pays the scaled penalty terms and leaves the others unchanged."""
+    env = FallRecoveryEnv(flat_cfg(4, seed=3, device=device, use_cuda_graph=True))
+    g = torch.Generator().manual_seed(2)
+    actions = [torch.randn(4, 12, generator=g).to(env.torch_device) for _ in range(3)]
+    for a in actions:
+        env.step(a)  # on CUDA: records the graph of each variant these steps take
+    saved = env.state_dict()
+    ta = env.step(actions[-1])[4]["reward_terms"].clone()
+    env.load_state_dict(saved)
+    env.set_penalty_scale(0.25)
+    tb = env.step(actions[-1])[4]["reward_terms"].clone()
+    scaled = [rewards.REWARD_TERMS.index(n) for n in rewards.PENALTY_CURRICULUM_TERMS]
+    kept = [i for i in range(len(rewards.REWARD_TERMS)) if i not in scaled]
+    tol = {} if device == "cpu" else {"rtol": 1e-4, "atol": 1e-5}
+    torch.testing.assert_close(tb[:, scaled], 0.25 * ta[:, scaled], **tol)
+    torch.testing.assert_close(tb[:, kept], ta[:, kept], **tol)
+    assert (ta[:, scaled].abs() > 0).any()  # the random actions do pay these penalties
+
+
+def test_a_new_reward_term_reaches_the_reward_and_the_logs(monkeypatch):
+    """A term appended to the reward table (nothing else changed) is a column of info["reward_terms"] and of
+    the episode sums, part of the reward, and a reward/<name> entry of the runner's episode statistics."""
+    monkeypatch.setattr(rewards, "TERMS", (*rewards.TERMS, CONSTANT_TERM))
+    env = FallRecoveryEnv(flat_cfg(3, episode_length=3))
+    assert env.reward_term_names == (*rewards.REWARD_TERMS, "constant")
+    stats = EpisodeStats(1, "cpu", env.reward_term_names)
+    for _ in range(3):
+        _, _, reward, done, info = env.step(torch.zeros(3, 12))
+        stats.add_step(reward, done, info, upright_gravity_z=-0.9)
+        terms = info["reward_terms"]
+        assert terms.shape == (3, 14)
+        torch.testing.assert_close(terms[:, -1], torch.full((3,), 2.0 * env.policy_dt))
+        torch.testing.assert_close(terms.sum(1), reward)
+    assert done.all()
+    torch.testing.assert_close(info["episode_sums"][:, -1], torch.full((3,), 3 * 2.0 * env.policy_dt))
+    assert stats.summary(["flat"])["reward/constant"] == pytest.approx(3 * 2.0 * env.policy_dt)
 
 
 def test_state_saved_before_the_diverged_counter_loads(dr_env):

@@ -1,14 +1,15 @@
 """Each Warp kernel against a plain NumPy reference on random inputs (CPU)."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 import warp as wp
 
-from afr_newton.config import REWARD_TERMS, RewardWeights
+from afr_newton.config import RewardWeights
 from afr_newton.kernels import actuation, height_map, observations, rewards, state, terminations
-from afr_newton.kernels.state import RobotConsts, make_struct
+from afr_newton.kernels.state import RobotConsts, StepState, make_struct, struct_numpy
 
 DEV = "cpu"
 RNG = np.random.default_rng(1234)
@@ -35,6 +36,16 @@ def robot_consts(**given):
     return struct_of(RobotConsts, **fields)
 
 
+def step_state(n, **given):
+    """StepState for n worlds and 12 joints: the given fields, zeros for the others."""
+    shapes = {"gravity_b": (n, 3), "base_lin_vel": (n, 3), "base_ang_vel": (n, 3), "base_height": (n,),
+              "trunk_contact": (n,), "foot_contact": (n, 4)}
+    fields = {name: np.zeros(shapes.get(name, (n, 12)), np.float32) for name in StepState.vars}
+    fields["nonfinite"] = np.zeros(n, np.int32)
+    fields.update(given)
+    return struct_of(StepState, **fields)
+
+
 def random_quats(n):
     q = RNG.normal(size=(n, 4))
     return (q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32)
@@ -52,92 +63,123 @@ def quat_rotate_inv_np(q, v):
 # ------------------------------------------------------------------------------------------------
 
 
-def reward_reference(d, weights, p):
-    g = d["g"]
-    gz1 = g[:, 2] + 1.0
-    terms = np.stack(
-        [
-            g[:, 0] ** 2 + g[:, 1] ** 2,
-            np.exp(-(gz1**2) / (2 * p["eps"] ** 2)),
-            np.exp(-(((p["h_target"] - d["h"]) / p["sigma"]) ** 2)),
-            d["feet"].sum(1),
-            np.where(np.abs(gz1) < p["eps"], np.exp(-((d["q"] - d["q_stand"]) ** 2).sum(1) / p["psigma"] ** 2), 0.0),
-            (d["a"] ** 2).sum(1),
-            (d["tau"] ** 2).sum(1),
-            (((d["qd"] - d["qd_prev"]) / p["dt"]) ** 2).sum(1),
-            (d["qd"] ** 2).sum(1),
-            d["trunk"],
-            ((d["q"] < d["lo"]) | (d["q"] > d["hi"])).sum(1),
-            np.clip(np.abs(d["qd"]) - p["frac"] * d["qd_max"], 0.0, p["clip"]).sum(1),
-            ((d["a"] - d["a1"]) ** 2).sum(1) + ((d["a"] - 2 * d["a1"] + d["a2"]) ** 2).sum(1),
-        ],
-        axis=1,
-    )
-    return terms * weights[None, :] * p["scale"]
+def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS):
+    """Random robot states (a sixth of them upright, still and near the stand pose) as the reward kernel's
+    structs, with the default weights of ``table``."""
+    g = RNG.normal(size=(n, 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    g[: n // 3] = np.array([0.0, 0.0, -1.0]) + 0.03 * RNG.normal(size=(n // 3, 3))  # some upright
+    d = {
+        "gravity_b": g.astype(np.float32),
+        "base_height": RNG.uniform(0.0, 0.5, n).astype(np.float32),
+        "foot_contact": (RNG.random((n, 4)) > 0.5).astype(np.float32),
+        "trunk_contact": (RNG.random(n) > 0.5).astype(np.float32),
+        "q": RNG.uniform(-3, 3, (n, 12)).astype(np.float32),
+        "qd": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
+        "qd_prev": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
+        "torques": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
+        "actions": RNG.normal(size=(n, 12)).astype(np.float32),
+        "actions_prev": RNG.normal(size=(n, 12)).astype(np.float32),
+        "actions_prev2": RNG.normal(size=(n, 12)).astype(np.float32),
+    }
+    c = {
+        "q_stand": RNG.uniform(-1, 1, 12).astype(np.float32),
+        "soft_lower": RNG.uniform(-2, -1, 12).astype(np.float32),
+        "soft_upper": RNG.uniform(1, 2, 12).astype(np.float32),
+        "qd_max": RNG.uniform(15, 30, 12).astype(np.float32),
+    }
+    d["q"][:, :3] = c["q_stand"][:3] + 0.1 * RNG.normal(size=(n, 3))  # posture term away from 0
+    calm = slice(0, n // 6)  # upright, still robots near the stand pose: a positive total reward
+    d["q"][calm] = c["q_stand"] + 0.05 * RNG.normal(size=(n // 6, 12))
+    for k in ("qd", "qd_prev", "torques", "actions", "actions_prev", "actions_prev2"):
+        d[k][calm] *= 0.01
+    p = struct_of(rewards.RewardCoeffs, weights=rewards.term_weights(table, RewardWeights()), upright_epsilon=0.1,
+                  target_height_sigma=1.0, target_posture_sigma=posture_sigma, joint_velocity_soft_fraction=0.8,
+                  joint_velocity_excess_clip=1.0, dt=0.02, scale=0.02, only_positive=only_positive)
+    return step_state(n, **d), robot_consts(**c, nominal_height=0.32), p
+
+
+def run_rewards(table, s, c, p, valid):
+    """Launch the reward kernel of ``table`` as the env does; (terms, reward, episode sums) as arrays."""
+    n = len(valid)
+    terms = wp.zeros((n, len(table)), dtype=float, device=DEV)
+    reward = wp.zeros(n, dtype=float, device=DEV)
+    sums = wp.zeros((n, len(table)), dtype=float, device=DEV)
+    rewards.launch_rewards(table, s, c, p, wp.array(valid, dtype=int, device=DEV), terms, reward, sums, device=DEV)
+    return terms.numpy(), reward.numpy(), sums.numpy()
 
 
 @pytest.mark.parametrize(("only_positive", "posture_sigma"), [(0, 1.0), (1, 2.0)])
 def test_reward_terms_match_numpy(only_positive, posture_sigma):
     n = 257
-    g = RNG.normal(size=(n, 3))
-    g /= np.linalg.norm(g, axis=1, keepdims=True)
-    g[: n // 3] = np.array([0.0, 0.0, -1.0]) + 0.03 * RNG.normal(size=(n // 3, 3))  # some upright
-    d = {
-        "g": g.astype(np.float32),
-        "h": RNG.uniform(0.0, 0.5, n).astype(np.float32),
-        "feet": (RNG.random((n, 4)) > 0.5).astype(np.float32),
-        "trunk": (RNG.random(n) > 0.5).astype(np.float32),
-        "q": RNG.uniform(-3, 3, (n, 12)).astype(np.float32),
-        "qd": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
-        "qd_prev": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
-        "tau": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
-        "a": RNG.normal(size=(n, 12)).astype(np.float32),
-        "a1": RNG.normal(size=(n, 12)).astype(np.float32),
-        "a2": RNG.normal(size=(n, 12)).astype(np.float32),
-        "q_stand": RNG.uniform(-1, 1, 12).astype(np.float32),
-        "lo": RNG.uniform(-2, -1, 12).astype(np.float32),
-        "hi": RNG.uniform(1, 2, 12).astype(np.float32),
-        "qd_max": RNG.uniform(15, 30, 12).astype(np.float32),
-    }
-    d["q"][:, :3] = d["q_stand"][:3] + 0.1 * RNG.normal(size=(n, 3))  # posture term away from 0
-    calm = slice(0, n // 6)  # upright, still robots near the stand pose: a positive total reward
-    d["q"][calm] = d["q_stand"] + 0.05 * RNG.normal(size=(n // 6, 12))
-    for k in ("qd", "qd_prev", "tau", "a", "a1", "a2"):
-        d[k][calm] *= 0.01
-    p = dict(eps=0.1, h_target=0.32, sigma=1.0, psigma=posture_sigma, frac=0.8, clip=1.0, dt=0.02, scale=0.02)
-    weights = np.array([getattr(RewardWeights(), k) for k in REWARD_TERMS], dtype=np.float32)
-    terms = wp.zeros((n, 13), dtype=float, device=DEV)
-    reward = wp.zeros(n, dtype=float, device=DEV)
-    sums = wp.zeros((n, 13), dtype=float, device=DEV)
+    s, c, p = reward_inputs(n, posture_sigma, only_positive)
     valid = np.ones(n, dtype=np.int32)
     valid[5] = 0
-    wp.launch(
-        rewards.reward_kernel,
-        dim=n,
-        inputs=[
-            wpa(d["g"], wp.vec3), wpa(d["h"]), wpa(d["feet"]), wpa(d["trunk"]), wpa(d["q"]), wpa(d["qd"]),
-            wpa(d["qd_prev"]), wpa(d["tau"]), wpa(d["a"]), wpa(d["a1"]), wpa(d["a2"]), wpa(d["q_stand"]),
-            wpa(d["lo"]), wpa(d["hi"]), wpa(d["qd_max"]), wpa(weights), p["eps"], p["h_target"], p["sigma"],
-            p["psigma"], p["frac"], p["clip"], p["dt"], p["scale"], only_positive,
-            wp.array(valid, dtype=int, device=DEV), terms, reward, sums,
-        ],
-        device=DEV,
-    )
-    ref = reward_reference(d, weights, p)
+    got, reward, sums = run_rewards(rewards.TERMS, s, c, p, valid)
+    ref = rewards.reference_rewards(rewards.TERMS, struct_numpy(s), struct_numpy(c), struct_numpy(p))
     ref[5] = 0.0
-    got = terms.numpy()
     np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6)
     total = np.maximum(ref.sum(1), 0.0) if only_positive else ref.sum(1)
-    np.testing.assert_allclose(reward.numpy(), total, rtol=2e-4, atol=1e-5)
-    np.testing.assert_allclose(sums.numpy(), ref, rtol=2e-4, atol=1e-6)  # the terms stay unclipped
+    np.testing.assert_allclose(reward, total, rtol=2e-4, atol=1e-5)
+    np.testing.assert_allclose(sums, ref, rtol=2e-4, atol=1e-6)  # the terms stay unclipped
     assert (ref.sum(1) < 0).sum() >= n // 4 and (ref.sum(1) > 0).sum() >= n // 10  # both signs occur
     # the gated posture term is really gated and really paid
-    assert (got[:, 4] > 0).sum() >= n // 4 and (got[:, 4] == 0).sum() >= n // 3
+    posture = rewards.REWARD_TERMS.index("target_posture")
+    assert (got[:, posture] > 0).sum() >= n // 4 and (got[:, posture] == 0).sum() >= n // 3
 
 
-def test_reward_weights_and_terms_have_the_same_names():
-    assert len(REWARD_TERMS) == rewards.NUM_TERMS == 13
-    assert REWARD_TERMS[4] == "target_posture" and REWARD_TERMS[-1] == "action_smoothing"
+def test_reward_weights_are_the_table_names_in_order():
+    """RewardWeights holds the weight of every Table I term, by the table's names and in its order; each term
+    is a @wp.func with a one-line docstring."""
+    assert tuple(f.name for f in dataclasses.fields(RewardWeights)) == rewards.REWARD_TERMS
+    assert len(rewards.REWARD_TERMS) == 13 and all(t.weight is None for t in rewards.TERMS)
+    assert rewards.PENALTY_CURRICULUM_TERMS == (  # Table I's Motor Control and Motion Smoothness terms
+        "action", "joint_torques", "joint_acceleration", "joint_velocity", "angular_velocity_limit", "action_smoothing")
+    for t in rewards.TERMS:
+        assert isinstance(t.func, wp.Function) and t.func.func.__doc__ and "\n" not in t.func.func.__doc__, t.name
+
+
+@wp.func
+def constant_one(s: StepState, c: RobotConsts, p: rewards.RewardCoeffs, w: int) -> float:
+    """1 in every world (a throwaway term)."""
+    return 1.0
+
+
+#: A term RewardWeights has no field for: its weight comes from the entry.
+CONSTANT_TERM = rewards.RewardTerm("constant", constant_one, lambda s, c, p: np.ones(len(s.base_height)), weight=2.0)
+
+
+def test_a_new_term_is_one_function_and_one_table_entry():
+    """A throwaway term added to the table shows up in the kernel's terms and total and in the NumPy
+    reference, with nothing else changed; the Table I columns stay as they were."""
+    n = 64
+    table = (*rewards.TERMS, CONSTANT_TERM)
+    s, c, p = reward_inputs(n, table=table)
+    assert p.weights.numpy()[-1] == 2.0
+    valid = np.ones(n, dtype=np.int32)
+    got, reward, _ = run_rewards(table, s, c, p, valid)
+    np.testing.assert_allclose(got[:, -1], 2.0 * 0.02)
+    ref = rewards.reference_rewards(table, struct_numpy(s), struct_numpy(c), struct_numpy(p))
+    np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6)
+    np.testing.assert_allclose(reward, got.sum(1), rtol=1e-5, atol=1e-5)
+    p13 = make_struct(rewards.RewardCoeffs, **{**vars(struct_numpy(p)), "weights": wpa(p.weights.numpy()[:-1])})
+    got13, reward13, _ = run_rewards(rewards.TERMS, s, c, p13, valid)
+    np.testing.assert_array_equal(got[:, :-1], got13)
+    np.testing.assert_allclose(reward - reward13, 2.0 * 0.02, atol=1e-5)
+    # a table is its own kernel, module and cache entry; the same table gives the same kernel
+    assert rewards.reward_kernel_for(table) is rewards.reward_kernel_for(list(table))
+    assert rewards.reward_kernel_for(table).module.name != rewards.reward_kernel.module.name
+
+
+def test_term_weights_come_from_the_config_or_the_entry_never_both():
+    weights = rewards.term_weights(rewards.TERMS, RewardWeights(action=-0.5), penalty_scale=0.5)
+    assert weights[rewards.REWARD_TERMS.index("action")] == -0.25  # penalty group: scaled
+    assert weights[rewards.REWARD_TERMS.index("upright_orientation")] == 6.0  # not scaled
+    twice = dataclasses.replace(rewards.TERMS[0], weight=1.0)
+    nowhere = dataclasses.replace(CONSTANT_TERM, weight=None)
+    for bad in (twice, nowhere):
+        with pytest.raises(ValueError, match=bad.name):
+            rewards.term_weights((bad,), RewardWeights())
 
 
 # ------------------------------------------------------------------------------------------------

@@ -9,10 +9,11 @@ import torch
 from conftest import flat_cfg
 
 from afr_newton.checkpoint import CheckpointError, load_checkpoint
-from afr_newton.config import PENALTY_CURRICULUM_TERMS, REWARD_TERMS, TrainCfg
+from afr_newton.config import TrainCfg
 from afr_newton.env import FallRecoveryEnv
 from afr_newton.exploration import noise_correlation_at
 from afr_newton.kernels import contacts
+from afr_newton.kernels.rewards import PENALTY_CURRICULUM_TERMS, REWARD_TERMS
 from afr_newton.runner import EpisodeStats, OnPolicyRunner, noise_correlation_of_checkpoint, penalty_scale
 
 
@@ -299,7 +300,8 @@ def test_rollout_stores_what_a_plain_step_loop_stores(small_env):
     got_stats = runner.stats.buf.clone()
 
     runner.restore(start)
-    st, ac, stats = runner.storage, runner.ac, EpisodeStats(len(small_env.terrain.types), "cpu")
+    st, ac = runner.storage, runner.ac
+    stats = EpisodeStats(len(small_env.terrain.types), "cpu", small_env.reward_term_names)
     st.clear()
     _, hist, critic = small_env.get_observations()
     with torch.no_grad():
@@ -385,7 +387,7 @@ def test_episode_stats_count_upright_ends_by_the_fixed_tilt_not_the_reward_eps()
         "episode_sums": torch.zeros(6, len(REWARD_TERMS)),
     }
     dones = torch.tensor([True, True, True, True, False, True])
-    stats = EpisodeStats(1, "cpu")
+    stats = EpisodeStats(1, "cpu", REWARD_TERMS)
     stats.add_step(torch.zeros(6), dones, info, upright_gravity_z=-0.9)
     row = stats.summary(["flat"])
     assert row["episodes"] == 4  # world 4 is not done, world 5 was reset for non-finite physics

@@ -5,11 +5,33 @@ A struct holds array references (and scalars); the env builds each instance once
 it by value, so a value that changes after capture lives in an array the struct points to.
 """
 
+from types import SimpleNamespace
+
 import warp as wp
 
 #: ``nonfinite`` codes of a world after ``gather_robot_state_kernel`` (0: healthy).
 NONFINITE = wp.constant(1)  # its state holds a non-finite number
 DIVERGED = wp.constant(2)  # finite, but moving faster than the divergence bounds (SolverCfg)
+
+
+@wp.struct
+class StepState:
+    """What a policy step leaves per world, in policy joint order: what rewards and terminations read."""
+
+    gravity_b: wp.array[wp.vec3]  # unit gravity direction in the base frame
+    base_height: wp.array[float]  # base height above the terrain below it [m]
+    base_lin_vel: wp.array[wp.vec3]  # world frame [m/s]
+    base_ang_vel: wp.array[wp.vec3]  # world frame [rad/s]
+    q: wp.array2d[float]  # joint positions [rad]
+    qd: wp.array2d[float]  # joint velocities [rad/s]
+    qd_prev: wp.array2d[float]  # joint velocities of the step before [rad/s]
+    torques: wp.array2d[float]  # applied joint torques of the last substep [N m]
+    actions: wp.array2d[float]  # raw policy output a_t
+    actions_prev: wp.array2d[float]  # a_{t-1}
+    actions_prev2: wp.array2d[float]  # a_{t-2}
+    foot_contact: wp.array2d[float]  # 1.0 per foot in contact, legs in RobotSpec order
+    trunk_contact: wp.array[float]  # 1.0 where the trunk touches the terrain
+    nonfinite: wp.array[int]  # 0, NONFINITE or DIVERGED
 
 
 @wp.struct
@@ -58,6 +80,12 @@ def make_struct(cls, **fields):
     for name, value in fields.items():
         setattr(s, name, value)
     return s
+
+
+def struct_numpy(s) -> SimpleNamespace:
+    """The fields of a struct instance as NumPy arrays (scalars as they are): the NumPy references' input."""
+    return SimpleNamespace(**{name: (v.numpy() if isinstance(v, wp.array) else v)
+                              for name in s._cls.vars for v in (getattr(s, name),)})
 
 
 @wp.kernel
