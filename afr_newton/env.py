@@ -122,9 +122,10 @@ class FallRecoveryEnv:
         self.policy_dt = cfg.policy_dt
         self.max_episode_length = cfg.episode_length
         self.terrain = terrain or TerrainGrid.build(cfg.terrain)
-        # the reward term table as it is now (kernels/rewards.py)
+        # the term and condition tables as they are now (kernels/rewards.py, kernels/terminations.py)
         self.reward_table = rewards.TERMS
         self.reward_term_names = tuple(t.name for t in self.reward_table)  # columns of info["reward_terms"]
+        self.success_conditions = terminations.CONDITIONS
         with wp.ScopedDevice(self.device):
             self.scene: Scene = build_scene(cfg, self.spec, self.terrain, self.device)
             self._allocate()
@@ -271,7 +272,7 @@ class FallRecoveryEnv:
         """The structs the kernels read, built once: they point at the buffers above (a CUDA graph records
         them by value; what changes later, such as the penalty-scaled weights, is written into those buffers)."""
         cfg, spec, sc = self.cfg, self.spec, self.scene
-        rp, r = cfg.reward_params, cfg.reset
+        rp, sr, r = cfg.reward_params, cfg.success, cfg.reset
         self.step_state = state.make_struct(
             state.StepState, gravity_b=self.gravity_b, base_height=self.base_height, base_lin_vel=self.base_lin_vel,
             base_ang_vel=self.base_ang_vel, q=self.q, qd=self.qd, qd_prev=self.qd_prev, torques=self.torques,
@@ -298,6 +299,11 @@ class FallRecoveryEnv:
             joint_velocity_soft_fraction=rp.joint_velocity_soft_fraction,
             joint_velocity_excess_clip=rp.joint_velocity_excess_clip, dt=cfg.policy_dt,
             scale=cfg.policy_dt if rp.scale_by_dt else 1.0, only_positive=int(rp.only_positive_rewards))
+        self.termination_params = state.make_struct(
+            terminations.TerminationParams, max_gravity_z=sr.max_gravity_z,
+            min_height=sr.min_height_fraction * spec.nominal_height, min_feet=sr.min_feet_in_contact,
+            max_lin_speed=sr.max_lin_speed, max_ang_speed=sr.max_ang_speed, hold_steps=sr.hold_steps,
+            episode_length=cfg.episode_length, policy_dt=cfg.policy_dt)
         self.pose_params = state.make_struct(
             resets.PoseParams, joint_noise=r.joint_noise, max_tilt=math.radians(r.max_tilt_deg),
             xy_jitter=r.spawn_xy_jitter, spawn_upright=int(cfg.spawn_upright))
@@ -509,28 +515,22 @@ class FallRecoveryEnv:
 
     def _step_device(self) -> None:
         """Everything of one policy step, on the device, with no host synchronisation (graph-capturable)."""
-        cfg, sc, n = self.cfg, self.cfg.success, self.num_envs
+        cfg, n = self.cfg, self.num_envs
         self._launch(actuation.process_actions_kernel, (n, self.num_actions), [
             self.actions_in, self.actions, self.actions_prev, self.actions_prev2, self.nonfinite_actions,
         ])
         self._physics()
         self._gather()
         self._observe(self.all_mask, 0)
-        self._launch(terminations.termination_kernel, n, [
-            self.gravity_b, self.base_height, self.trunk_contact, self.foot_contact, self.base_lin_vel,
-            self.base_ang_vel, self.nonfinite, sc.max_gravity_z, sc.min_height_fraction * self.spec.nominal_height,
-            sc.min_feet_in_contact, sc.max_lin_speed, sc.max_ang_speed, sc.hold_steps, cfg.episode_length,
-            cfg.policy_dt, self.episode_start, self.episode_step, self.stand_count, self.stand_start, self.success,
-            self.time_out, self.done, self.recovery_time,
-        ])
-        self._launch(terminations.promotion_kernel, n, [
-            self.success, self.time_out, self.gravity_b, self.base_height, self.trunk_contact,
-            int(cfg.terrain.curriculum_promotion == "standing"), sc.max_gravity_z,
-            sc.min_height_fraction * self.spec.nominal_height, self.promote,
-        ])
+        s, tp, dev = self.step_state, self.termination_params, self.device
+        terminations.launch_termination(
+            self.success_conditions, s, tp, self.episode_start, self.episode_step, self.stand_count,
+            self.stand_start, self.success, self.time_out, self.done, self.recovery_time, device=dev)
+        terminations.launch_promotion(self.success_conditions, self.success, self.time_out, s, tp,
+                                      cfg.terrain.curriculum_promotion == "standing", self.promote, device=dev)
         self._launch(_valid_kernel, n, [self.nonfinite, self.valid])
-        rewards.launch_rewards(self.reward_table, self.step_state, self.robot_consts, self.reward_coeffs, self.valid,
-                               self.terms, self.reward, self.episode_sums, device=self.device)
+        rewards.launch_rewards(self.reward_table, s, self.robot_consts, self.reward_coeffs, self.valid, self.terms,
+                               self.reward, self.episode_sums, device=dev)
         self._launch(_record_episode_kernel, self.final_sums.shape, [self.done, self.episode_sums, self.final_sums])
         wp.copy(self.terminal_critic, self.critic)
         wp.copy(self.terminal_gravity, self.gravity_b)

@@ -340,27 +340,28 @@ def test_gather_robot_state_matches_numpy_and_flags_diverged_worlds():
 # ------------------------------------------------------------------------------------------------
 
 
-def run_termination(stable_seq, hold=5, length=20, start=0):
+def termination_params(hold=5, length=20):
+    return make_struct(terminations.TerminationParams, max_gravity_z=-0.95, min_height=0.26, min_feet=4,
+                       max_lin_speed=0.3, max_ang_speed=0.5, hold_steps=hold, episode_length=length, policy_dt=0.02)
+
+
+def run_termination(stable_seq, hold=5, length=20, start=0, conditions=terminations.CONDITIONS):
     """Drive one world through a sequence of stable/unstable steps; return per-step (success, timeout, rt).
     ``start``: the episode began part-way, at that step."""
     out = []
-    bufs = [wp.zeros(1, dtype=int, device=DEV) for _ in range(6)]
-    bufs[0].fill_(start)
+    step, count, stand_start, success, time_out, done = (wp.zeros(1, dtype=int, device=DEV) for _ in range(6))
+    step.fill_(start)
     first = wp.array([start], dtype=int, device=DEV)
     rt = wp.zeros(1, dtype=float, device=DEV)
-    for s in stable_seq:
+    p = termination_params(hold, length)
+    for k in stable_seq:
         # 1: stable; 0: supine; 2: level, tall and still but one foot off the ground
-        g = [0.0, 0.0, -1.0] if s else [0.0, 0.0, 1.0]
-        feet = [[1.0, 1.0, 0.0, 1.0]] if s == 2 else [[1.0, 1.0, 1.0, 1.0]]
-        wp.launch(
-            terminations.termination_kernel,
-            dim=1,
-            inputs=[wpa([g], wp.vec3), wpa([0.33]), wpa([0.0]), wpa(feet), wpa([[0.0, 0.0, 0.0]], wp.vec3),
-                    wpa([[0.0, 0.0, 0.0]], wp.vec3), wp.zeros(1, dtype=int, device=DEV), -0.95, 0.26, 4, 0.3, 0.5,
-                    hold, length, 0.02, first, *bufs, rt],
-            device=DEV,
-        )
-        out.append((int(bufs[3].numpy()[0]), int(bufs[4].numpy()[0]), float(rt.numpy()[0])))
+        g = [0.0, 0.0, -1.0] if k else [0.0, 0.0, 1.0]
+        feet = [[1.0, 1.0, 0.0, 1.0]] if k == 2 else [[1.0, 1.0, 1.0, 1.0]]
+        s = step_state(1, gravity_b=[g], base_height=[0.33], foot_contact=feet)
+        terminations.launch_termination(conditions, s, p, first, step, count, stand_start, success, time_out, done, rt,
+                                        device=DEV)
+        out.append((int(success.numpy()[0]), int(time_out.numpy()[0]), float(rt.numpy()[0])))
     return out
 
 
@@ -386,6 +387,63 @@ def test_termination_success_after_hold_and_recovery_time():
     out = run_termination([0] * 20)
     assert [o[1] for o in out] == [0] * 19 + [1]
     assert all(o[0] == 0 for o in out)
+
+
+def standing_inputs(n):
+    """Random worlds, about half of them meeting each stable-standing condition, as the termination structs."""
+    g = RNG.normal(size=(n, 3)).astype(np.float32)
+    g[RNG.random(n) > 0.5] = [0.0, 0.0, -1.0]  # half of them level
+    g += RNG.normal(scale=0.05, size=(n, 3)).astype(np.float32)
+    s = step_state(n, gravity_b=g, base_height=RNG.uniform(0.0, 0.4, n), trunk_contact=(RNG.random(n) > 0.7) * 1.0,
+                   foot_contact=(RNG.random((n, 4)) > 0.15) * 1.0, base_lin_vel=RNG.normal(scale=0.25, size=(n, 3)),
+                   base_ang_vel=RNG.normal(scale=0.4, size=(n, 3)))
+    p = make_struct(terminations.TerminationParams, max_gravity_z=-0.95, min_height=0.16, min_feet=4,
+                    max_lin_speed=0.3, max_ang_speed=0.5, hold_steps=1, episode_length=20, policy_dt=0.02)
+    return s, p
+
+
+def test_stable_standing_conditions_match_numpy():
+    """Each condition of the table against its NumPy reference, and stable standing (a one-step hold) is
+    their conjunction."""
+    n = 500
+    s, p = standing_inputs(n)
+    conds = terminations.CONDITIONS
+    met = wp.zeros((n, len(conds)), dtype=int, device=DEV)
+    terminations.launch_conditions(conds, s, p, met, device=DEV)
+    ref = terminations.reference_conditions(conds, struct_numpy(s), struct_numpy(p))
+    np.testing.assert_array_equal(met.numpy().astype(bool), ref)
+    assert np.all((ref.sum(0) > n // 10) & (ref.sum(0) < n - n // 10))  # every condition both met and not
+    assert [c.name for c in conds] == ["level", "tall_enough", "trunk_free", "feet_loaded", "still_linear",
+                                       "still_angular"]
+    start, step, count, stand_start, success, time_out, done = (wp.zeros(n, dtype=int, device=DEV) for _ in range(7))
+    rt = wp.zeros(n, dtype=float, device=DEV)
+    terminations.launch_termination(conds, s, p, start, step, count, stand_start, success, time_out, done, rt,
+                                    device=DEV)
+    np.testing.assert_array_equal(success.numpy().astype(bool), ref.all(1))
+    assert ref.all(1).sum() > 5
+
+
+@wp.func
+def never(s: StepState, p: terminations.TerminationParams, w: int) -> bool:
+    """Never met (a throwaway condition)."""
+    return False
+
+
+def test_a_new_condition_is_one_function_and_one_table_entry():
+    """A throwaway condition added to the table is asked by the termination kernel (nothing succeeds any more)
+    and shows up in the per-condition kernel and its NumPy reference."""
+    conds = (*terminations.CONDITIONS, terminations.Condition("never", never, lambda s, p: np.zeros(len(s.q), bool),
+                                                               at_time_out=False))
+    assert run_termination([1] * 5)[-1][0] == 1
+    out = run_termination([1] * 20, conditions=conds)
+    assert all(o[0] == 0 for o in out) and out[-1][1] == 1
+    s, p = standing_inputs(50)
+    met = wp.zeros((50, len(conds)), dtype=int, device=DEV)
+    terminations.launch_conditions(conds, s, p, met, device=DEV)
+    np.testing.assert_array_equal(met.numpy().astype(bool),
+                                  terminations.reference_conditions(conds, struct_numpy(s), struct_numpy(p)))
+    assert not met.numpy()[:, -1].any()
+    assert terminations.kernels_for(conds).termination.module.name != terminations.termination_kernel.module.name
 
 
 # ------------------------------------------------------------------------------------------------
@@ -489,19 +547,16 @@ def test_promotion_kernel_matches_a_numpy_reference():
     n = 500
     success = (RNG.random(n) > 0.8).astype(np.int32)
     time_out = ((RNG.random(n) > 0.4) & (success == 0)).astype(np.int32)
-    g = RNG.normal(size=(n, 3)).astype(np.float32)
-    g[RNG.random(n) > 0.5] = [0.0, 0.0, -1.0]  # half of them level
-    g += RNG.normal(scale=0.05, size=(n, 3)).astype(np.float32)
-    height = RNG.uniform(0.0, 0.4, n).astype(np.float32)
-    trunk = (RNG.random(n) > 0.7).astype(np.float32)
-    max_gz, min_h = -0.95, 0.16
-    standing = (g[:, 2] <= max_gz) & (height >= min_h) & (trunk < 0.5)
-    for promote_standing in (0, 1):
+    s, p = standing_inputs(n)
+    at_end = [c for c in terminations.CONDITIONS if c.at_time_out]
+    assert [c.name for c in at_end] == ["level", "tall_enough", "trunk_free"]
+    standing = terminations.reference_conditions(at_end, struct_numpy(s), struct_numpy(p)).all(1)
+    for promote_standing in (False, True):
         out = wp.zeros(n, dtype=int, device=DEV)
-        wp.launch(terminations.promotion_kernel, dim=n,
-                  inputs=[wp.array(success, dtype=int, device=DEV), wp.array(time_out, dtype=int, device=DEV),
-                          wpa(g, wp.vec3), wpa(height), wpa(trunk), promote_standing, max_gz, min_h, out], device=DEV)
-        ref = (success == 1) | (bool(promote_standing) & (time_out == 1) & standing)
+        terminations.launch_promotion(terminations.CONDITIONS, wp.array(success, dtype=int, device=DEV),
+                                      wp.array(time_out, dtype=int, device=DEV), s, p, promote_standing, out,
+                                      device=DEV)
+        ref = (success == 1) | (promote_standing & (time_out == 1) & standing)
         np.testing.assert_array_equal(out.numpy().astype(bool), ref)
     assert ((time_out == 1) & standing).sum() > 20 and ((time_out == 1) & ~standing).sum() > 20
 
