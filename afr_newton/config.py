@@ -22,62 +22,45 @@ from dataclasses import dataclass, field
 
 @dataclass
 class RewardWeights:
-    """Weights w_i of the 13 reward terms, Table I of the paper: one field per term of ``kernels/rewards.py``'s
-    table, by its name and in its order (the column order of ``info["reward_terms"]``)."""
+    """Weights w_i of the reward terms, Table I of the paper (names as the paper's). Each field is the weight of
+    the term of the same name in ``kernels/rewards.py``'s table; the table's order is the column order of
+    ``info["reward_terms"]`` (``kernels.rewards.REWARD_TERMS``). Every weight is Table I's."""
 
-    base_orientation: float = -0.5  # g_xy^2
-    upright_orientation: float = 6.0  # exp(-(g_z + 1)^2 / (2 eps^2))
-    target_height: float = 1.0  # exp(-(h_target - h)^2)
-    feet_on_ground: float = 0.3  # sum_i 1[foot i in contact]
-    target_posture: float = 4.0  # exp(-||q - q_stand||^2) if |g_z + 1| < eps
-    action: float = -1.0e-2  # ||a_t||^2
-    joint_torques: float = -5.0e-4  # ||tau||^2
-    joint_acceleration: float = -2.5e-6  # ||qdd||^2
-    joint_velocity: float = -1.0e-2  # ||qd||^2
-    base_ground_contact: float = -0.2  # 1[trunk touches terrain]
-    position_limits: float = -1.0  # count of joints outside the soft position limits
-    angular_velocity_limit: float = -0.1  # sum_j clip(|qd_j| - 0.8 qd_max_j, 0, 1)
-    action_smoothing: float = -0.05  # ||a_t - a_{t-1}||^2 + ||a_t - 2 a_{t-1} + a_{t-2}||^2
-
+    base_orientation: float = -0.5  # g_xy^2, horizontal part of the projected gravity [1]
+    upright_orientation: float = 6.0  # exp(-(g_z + 1)^2 / (2 eps^2)) [1]
+    target_height: float = 1.0  # exp(-((h_target - h) / sigma)^2) [1]
+    feet_on_ground: float = 0.3  # sum_i 1[foot i in contact] [feet]
+    target_posture: float = 4.0  # exp(-||q - q_stand||^2 / sigma^2) if |g_z + 1| < eps [1]
+    action: float = -1.0e-2  # ||a_t||^2 [1]
+    joint_torques: float = -5.0e-4  # ||tau||^2 [N^2 m^2]
+    joint_acceleration: float = -2.5e-6  # ||qdd||^2 [rad^2/s^4]
+    joint_velocity: float = -1.0e-2  # ||qd||^2 [rad^2/s^2]
+    base_ground_contact: float = -0.2  # 1[trunk touches terrain] [1]
+    position_limits: float = -1.0  # joints outside the soft position limits [joints]
+    angular_velocity_limit: float = -0.1  # sum_j clip(|qd_j| - 0.8 qd_max_j, 0, 1) [rad/s]
+    action_smoothing: float = -0.05  # ||a_t - a_{t-1}||^2 + ||a_t - 2 a_{t-1} + a_{t-2}||^2 [1]
 
 
 @dataclass
 class RewardParams:
-    """Constants inside the Table I equations that the paper leaves open. Each says why."""
+    """Constants inside the Table I equations that the paper leaves open, and how the terms are combined.
 
-    # epsilon of the upright term and of the target-posture gate. 0.1 on |g_z + 1| is a tilt of about
-    # 26 degrees: wide enough that the posture reward switches on before the success test (18 deg).
-    upright_epsilon: float = 0.1
-    # exp(-((h_target - h) / sigma)^2). sigma = 1 m is the paper's form exactly (it differs by ~5%
-    # between lying and standing); 0.1 is a documented sharper option.
-    target_height_sigma: float = 1.0
-    # exp(-||q - q_stand||^2 / sigma^2), sigma in rad. 1 is the paper's form exactly; it sums over 12
-    # joints, so from the folded q_init (5.3 rad^2 away for Go1) it pays 0.5 % of its weight.
-    target_posture_sigma: float = 1.0
-    # Soft joint-velocity limit fraction of the Angular Velocity Limit term (the issue's reading).
-    joint_velocity_soft_fraction: float = 0.8
-    # Per-joint clip of the Angular Velocity Limit term, rad/s (the issue's reading).
-    joint_velocity_excess_clip: float = 1.0
-    # Position Limits counts joints outside this fraction of the URDF range (legged_gym's
-    # soft_dof_pos_limit idea; 0.95 leaves the folded q_init inside the soft range).
-    soft_position_fraction: float = 0.95
-    # Multiply every weighted term by the policy dt (legged_gym convention, which the MoRAL reward
-    # set the paper inherits from follows): keeps returns O(10) so the value function trains well.
-    scale_by_dt: bool = True
-    # Clip the summed reward of a step at zero (legged_gym's ``only_positive_rewards``, True in its
-    # default config: "avoids early termination problems"). The paper is silent; the per-term logs stay
-    # unclipped.
-    only_positive_rewards: bool = False
-    # Contact-force threshold for "foot in contact" and "trunk touches", N.
-    contact_force_threshold: float = 1.0
-    # Penalty curriculum (not in the paper; the curriculum factor k_c of Hwangbo et al. 2019 and of Lee et
-    # al. 2019, a quadruped recovery controller): in training iteration j the kernels.rewards.PENALTY_CURRICULUM_TERMS
-    # weights are multiplied by k_c = start ** (rate ** j), which rises from ``start`` towards 1
-    # (k_{j+1} = k_j ** rate): 0.1 -> 0.43 at iteration 200, 0.83 at 500, 0.985 at 1000, so a 1500-iteration
-    # run ends on Table I's weights. start = 1 keeps Table I's weights throughout; with it, no CPU A/B
-    # learned to roll over from supine (benchmarks/RESULTS.md, "Rolling over from supine").
-    penalty_curriculum_start: float = 0.1
-    penalty_curriculum_rate: float = 0.995
+    Penalty curriculum: in training iteration j the weights of the penalty group (the Motor Control and Motion
+    Smoothness terms, ``kernels.rewards.PENALTY_CURRICULUM_TERMS``) are multiplied by
+    k_c = start ** (rate ** j), which rises from ``start`` towards 1 (k_{j+1} = k_j ** rate); start = 1 keeps
+    Table I's weights throughout. How the values were found: git history and benchmarks/RESULTS.md."""
+
+    upright_epsilon: float = 0.1  # eps on |g_z + 1| of the upright term and the posture gate [1] (~26 deg); ours
+    target_height_sigma: float = 1.0  # sigma of the target-height term [m]; 1 is Table I's form
+    target_posture_sigma: float = 1.0  # sigma of the target-posture term [rad]; 1 is Table I's form
+    joint_velocity_soft_fraction: float = 0.8  # Angular Velocity Limit's soft limit, x qd_max [1]; Table I's 0.8, read
+    joint_velocity_excess_clip: float = 1.0  # Angular Velocity Limit's per-joint clip [rad/s]; ours
+    soft_position_fraction: float = 0.95  # Position Limits' soft range, x the URDF range [1]; ours (legged_gym)
+    scale_by_dt: bool = True  # multiply every weighted term by the policy dt; legged_gym's convention
+    only_positive_rewards: bool = False  # clip each step's total at 0 (terms stay unclipped); legged_gym option
+    contact_force_threshold: float = 1.0  # force above which a foot or the trunk is in contact [N]; ours
+    penalty_curriculum_start: float = 0.1  # k_c at iteration 0 [1]; ours (Hwangbo et al. 2019's k_c)
+    penalty_curriculum_rate: float = 0.995  # k_{j+1} = k_j ** rate [1]; ours
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -254,23 +237,17 @@ class ObsScales:
 
 @dataclass
 class SuccessCfg:
-    """Stable standing (issue 2 reading of the paper's "stable standing posture")."""
+    """Stable standing, the paper's "stable standing posture" (our reading; the paper gives no thresholds): the
+    conditions of ``kernels/terminations.py``'s table. How the values were found: git history and
+    benchmarks/RESULTS.md."""
 
-    max_gravity_z: float = -0.95  # g_z <= -0.95: tilt under ~18 deg
-    # Base height above the terrain >= this x the robot's nominal standing height. 0.5, not higher:
-    # Table II's link masses make Go1s of up to 52.5 kg, and held in q_stand by their own PD (Kp 30), 24
-    # of them (14-38 kg) stood at 0.48-0.90 x nominal (benchmarks/stand_hold.py, RESULTS.md); folded
-    # onto its belly a Go1 sits at 0.25-0.31 x. The paper does not define "stable standing"; this is
-    # our reading.
-    min_height_fraction: float = 0.5
-    min_feet_in_contact: int = 4  # standing on its feet: all four in contact (RewardParams' force threshold)
-    max_lin_speed: float = 0.3  # m/s
-    max_ang_speed: float = 0.5  # rad/s
-    hold_steps: int = 100  # Implementation Details: 100 consecutive steps of stable standing
-    # Logging only (the runner's ``upright_fraction``): an episode that ends with g_z <= this (tilt under
-    # ~26 deg) counts as ending upright. Fixed, unlike RewardParams.upright_epsilon, so that runs with
-    # different reward settings compare; -0.9 is what the default epsilon 0.1 gates.
-    upright_gravity_z: float = -0.9
+    max_gravity_z: float = -0.95  # level: g_z <= this [1] (tilt under ~18 deg); ours
+    min_height_fraction: float = 0.5  # tall enough: base height above the terrain >= this x nominal [1]; ours
+    min_feet_in_contact: int = 4  # on its feet: feet in contact (RewardParams' force threshold), at least; ours
+    max_lin_speed: float = 0.3  # still: base speed below this [m/s]; ours
+    max_ang_speed: float = 0.5  # still: base angular speed below this [rad/s]; ours
+    hold_steps: int = 100  # success once stable standing held this many consecutive steps; Implementation Details
+    upright_gravity_z: float = -0.9  # logging only: an episode ending with g_z <= this ends upright [1]; ours
 
 
 @dataclass
