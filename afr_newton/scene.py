@@ -23,10 +23,9 @@ import contextlib
 import io
 from dataclasses import dataclass
 
+import newton
 import numpy as np
 import warp as wp
-
-import newton
 
 from .config import EnvCfg
 from .kernels.contacts import ROLE_TRUNK

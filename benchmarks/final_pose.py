@@ -123,7 +123,7 @@ def main() -> None:
         sets, counts = np.unique(feet.reshape(-1, 4), axis=0, return_counts=True)
         order = np.argsort(-counts)[:4]
         print("commonest sets of legs in contact there (share of world-steps):",
-              ", ".join(f"{'+'.join(lg for lg, on in zip(legs, sets[k]) if on) or 'none'} "
+              ", ".join(f"{'+'.join(lg for lg, on in zip(legs, sets[k], strict=True) if on) or 'none'} "
                         f"{counts[k] / counts.sum():.2f}" for k in order))
         fails = {"height": pose["h"] < sc.min_height_fraction, "g_z": pose["gz"] > sc.max_gravity_z,
                  "feet": pose["feet"] < sc.min_feet_in_contact, "trunk": pose["trunk"] != 0,

@@ -24,7 +24,6 @@ from afr_newton.ppo import PPO
 from afr_newton.storage import RolloutStorage
 
 
-
 def card_name(device: str) -> str:
     return torch.cuda.get_device_name(device) if device.startswith("cuda") else "CPU"
 

@@ -23,7 +23,6 @@ import json
 import time
 
 import torch
-
 from throughput import card_name, sync  # benchmarks/ is the script's directory
 
 from afr_newton.config import TrainCfg, apply_override

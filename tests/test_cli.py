@@ -11,9 +11,8 @@ def test_terrain_export(tmp_path):
                  "--formats", "obj,ply,usda"]) == 0
     for name in ("terrain.obj", "terrain.ply", "terrain.usda", "overview.png"):
         assert (tmp_path / name).stat().st_size > 100
-    from pxr import Usd, UsdGeom
-
     import trimesh
+    from pxr import Usd, UsdGeom
 
     stage = Usd.Stage.Open(str(tmp_path / "terrain.usda"))
     usd = UsdGeom.Mesh(stage.GetPrimAtPath("/Terrain"))

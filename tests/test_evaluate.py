@@ -1,6 +1,7 @@
 """Evaluation (Table III): one episode per world, outcomes read from the env's own tests."""
 
 import dataclasses
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -23,7 +24,7 @@ def test_a_standing_robot_succeeds_and_a_supine_one_does_not(stand_env):
     # the hook sees every step in order, until the step on which the last world finished (then the loop ends)
     assert [t for t, _, _ in seen] == list(range(len(seen))) and len(seen) < env.cfg.success.hold_steps + 60
     assert not seen[-1][1].any() and seen[-2][1].any()
-    for (_, before, _), (_, after, succ) in zip(seen, seen[1:]):
+    for (_, before, _), (_, after, succ) in pairwise(seen):
         assert not (after & ~before).any()  # a finished world never runs again
         assert ((before & ~after) == (before & succ)).all()  # here every world finishes by succeeding
 

@@ -266,7 +266,7 @@ def test_privileged_inputs_reach_only_the_critic_of_afr_variants(variant):
             dist = ac.distribution(obs_history)
             outputs[name] = (dist.mean, dist.stddev, ac.act_inference(obs_history), ac.evaluate(state))
     for name in ("both", "eta", "height"):
-        for a, b in zip(outputs["base"][:3], outputs[name][:3]):
+        for a, b in zip(outputs["base"][:3], outputs[name][:3], strict=True):
             assert torch.equal(a, b)  # the actor never sees eta or the height map
         v_base, v_pert = outputs["base"][3], outputs[name][3]
         if variant == "ppo":
@@ -353,7 +353,7 @@ def test_update_runs_for_every_variant(variant, std_mode):
         expected |= {"estimator_mse", "estimator_mse_kg2", "estimator_rmse_kg"}
     assert set(stats) == expected
     assert all(torch.isfinite(v).all() and v.dim() == 0 for v in stats.values())
-    assert any(not torch.equal(a, b) for a, b in zip(before, ac.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(before, ac.parameters(), strict=True))
     assert ADAPTIVE_BOUNDS[0] <= stats["lr"].item() <= ADAPTIVE_BOUNDS[1]
     # checkpoint round trip keeps a tensor learning rate
     learner.load_state_dict(learner.state_dict())

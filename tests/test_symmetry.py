@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+from test_learner import CRITIC_DIM, HISTORY, NUM_ACTIONS, NUM_OBS, fill_random_rollout, make_ac, random_inputs
 
 from afr_newton import urdf
 from afr_newton.config import PPOCfg
@@ -17,7 +18,6 @@ from afr_newton.ppo import PPO
 from afr_newton.robots import ROBOTS, get_robot
 from afr_newton.storage import RolloutStorage
 from afr_newton.symmetry import LEG_MIRROR, Mirror, check_symmetric_pose, joint_mirror, observation_mirror
-from test_learner import CRITIC_DIM, HISTORY, NUM_ACTIONS, NUM_OBS, fill_random_rollout, make_ac, random_inputs
 
 RNG = np.random.default_rng(7)
 REFLECT = np.array([1.0, -1.0, 1.0])  # y -> -y

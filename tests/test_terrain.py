@@ -14,8 +14,8 @@ import trimesh
 
 from afr_newton.config import EVAL_TERRAIN_TYPES, TERRAIN_TYPES, TerrainCfg, TerrainRanges
 from afr_newton.terrain import (
-    BoxSet,
     TERRAIN_NAMES,
+    BoxSet,
     TerrainGrid,
     Tile,
     assign_types,
@@ -303,7 +303,7 @@ def supporting_box(boxes: BoxSet, p: np.ndarray) -> np.ndarray:
         inside = (lo[:, 0] <= q[0]) & (q[0] <= hi[:, 0]) & (lo[:, 1] <= q[1]) & (q[1] <= hi[:, 1])
         cand = np.flatnonzero(inside)
         tops = surface_height(boxes.subset(cand), np.repeat(q[None, :2], cand.size, 0)) if cand.size else []
-        hit = [c for c, z in zip(cand, np.atleast_1d(tops)) if abs(z - q[2]) < 1e-9]
+        hit = [c for c, z in zip(cand, np.atleast_1d(tops), strict=True) if abs(z - q[2]) < 1e-9]
         out.append(hit[0] if hit else -1)
     return np.array(out)
 
@@ -709,7 +709,7 @@ def test_collision_zones_list_every_box_within_reach_of_any_point_of_a_cell():
     quats = np.stack([np.zeros(k), np.zeros(k), np.sin(angles / 2), np.cos(angles / 2)], axis=1)
     tilt = rng.uniform(-0.5, 0.5, size=k)  # some boxes tilted about x as well (slopes)
     qx = np.stack([np.sin(tilt / 2), np.zeros(k), np.zeros(k), np.cos(tilt / 2)], axis=1)
-    quats = np.array([quat_multiply(a, b) for a, b in zip(quats, qx)])
+    quats = np.array([quat_multiply(a, b) for a, b in zip(quats, qx, strict=True)])
     boxes = BoxSet(rng.uniform(0, 8, size=(k, 3)), rng.uniform(0.02, 0.5, size=(k, 3)), quats)
     radius, cell = 0.9, 0.5
     zones = build_collision_zones(boxes, (0.0, 0.0, 8.0, 8.0), cell_size=cell, radius=radius)

@@ -4,7 +4,7 @@ no fall-through and no contact overflow; and the terrain-relative height the rew
 import numpy as np
 import torch
 
-from afr_newton.config import EnvCfg, TERRAIN_TYPES, TerrainCfg
+from afr_newton.config import TERRAIN_TYPES, EnvCfg, TerrainCfg
 from afr_newton.env import FallRecoveryEnv
 from afr_newton.scene import TERRAIN_FRICTION
 from afr_newton.terrain import quat_to_matrix
