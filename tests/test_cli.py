@@ -2,8 +2,14 @@
 
 import csv
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 from afr_newton.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_terrain_export(tmp_path):
@@ -65,3 +71,22 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
     assert "upright_epsilon" in capsys.readouterr().err  # the error lists the fields that exist
     assert main(["evaluate", str(tmp_path / "nope.pt"), "--device", "cpu"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_warp_starts_without_the_no_cuda_driver_warning(capfd):
+    from afr_newton import NO_CUDA_DRIVER, without_native_line
+
+    def noisy_init():
+        os.write(2, b"Warp CUDA warning: Could not find or load the NVIDIA CUDA driver. GPU execution will not "
+                    b"be available.\n")
+        os.write(2, b"Warp CUDA error: some other problem\n")
+        return 7
+
+    assert without_native_line(noisy_init, NO_CUDA_DRIVER) == 7
+    err = capfd.readouterr().err
+    assert "some other problem" in err and NO_CUDA_DRIVER not in err
+    # and Warp itself, started in a fresh interpreter as the CLI starts it
+    run = subprocess.run([sys.executable, "-c", "import afr_newton, warp; afr_newton.quiet_warp(); "
+                          "print(warp.get_device())"], capture_output=True, text=True, cwd=ROOT, check=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert NO_CUDA_DRIVER not in run.stderr and run.stdout.strip() in ("cpu", "cuda:0")
