@@ -8,6 +8,7 @@ renamed over the target, so a crash never leaves a half-written checkpoint.
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 from pathlib import Path
 
@@ -29,6 +30,7 @@ def atomic_write(path: str | os.PathLike, write, *, mode: str = "wb", newline: s
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, mode, newline=newline) as f:
+            os.fchmod(f.fileno(), _new_file_mode(path))  # mkstemp makes it 0600
             write(f)
             f.flush()
             os.fsync(f.fileno())
@@ -38,6 +40,17 @@ def atomic_write(path: str | os.PathLike, write, *, mode: str = "wb", newline: s
             os.unlink(tmp)
         raise
     return path
+
+
+def _new_file_mode(path: Path) -> int:
+    """The permissions ``open(path, "w")`` would leave: those of the file it replaces, else 0666 less the
+    umask (0644 under the usual 022)."""
+    try:
+        return stat.S_IMODE(path.stat().st_mode)
+    except FileNotFoundError:
+        umask = os.umask(0o022)  # the only portable way to read it is to set it
+        os.umask(umask)
+        return 0o666 & ~umask
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:

@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -90,3 +91,22 @@ def test_warp_starts_without_the_no_cuda_driver_warning(capfd):
                           "print(warp.get_device())"], capture_output=True, text=True, cwd=ROOT, check=True,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert NO_CUDA_DRIVER not in run.stderr and run.stdout.strip() in ("cpu", "cuda:0")
+
+
+def test_checkpoint_mode_follows_the_umask(tmp_path):
+    import torch
+
+    from afr_newton.checkpoint import save_checkpoint
+
+    old = os.umask(0o022)
+    try:
+        save_checkpoint(tmp_path / "a.pt", {"x": torch.zeros(1)})
+        assert stat.S_IMODE((tmp_path / "a.pt").stat().st_mode) == 0o644
+        os.umask(0o077)
+        save_checkpoint(tmp_path / "b.pt", {"x": torch.zeros(1)})
+        assert stat.S_IMODE((tmp_path / "b.pt").stat().st_mode) == 0o600
+        os.chmod(tmp_path / "a.pt", 0o640)  # a file replaced keeps its permissions, as open(path, "w") does
+        save_checkpoint(tmp_path / "a.pt", {"x": torch.ones(1)})
+        assert stat.S_IMODE((tmp_path / "a.pt").stat().st_mode) == 0o640
+    finally:
+        os.umask(old)
