@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shlex
 import signal
 import sys
 from pathlib import Path
@@ -57,26 +58,95 @@ def _device_default() -> str:
     return "cuda" if wp.is_cuda_available() else "cpu"
 
 
+# Warp modules that every training run loads and that take the longest to compile (MuJoCo Warp's forward
+# pass, Newton's collision pipeline); their names come with the pinned Newton and MuJoCo Warp.
+FIRST_RUN_MODULES = ("mujoco_warp._src.forward", "newton._src.sim.collide")
+COMPILING = "compiling kernels (first run only, about a minute)"
+
+
+def kernel_cache_cold(device: str) -> bool:
+    """True when Warp's kernel cache (``wp.config.kernel_cache_dir``, one folder per module and hash)
+    holds no code of ``FIRST_RUN_MODULES`` compiled for ``device``'s kind (CPU or CUDA): the first run on
+    a machine, where building the env and its first steps compile kernels for about a minute. A look at
+    folder names, without importing the modules."""
+    import warp as wp
+
+    wp.init()
+    is_cpu = wp.get_device(device).is_cpu
+    root = Path(wp.config.kernel_cache_dir)
+
+    def compiled(f: Path) -> bool:
+        return f.suffix == ".o" if is_cpu else (".sm" in f.name and f.suffix in (".cubin", ".ptx"))
+
+    return not all(any(compiled(f) for d in root.glob(f"wp_{name}_*") if d.is_dir() for f in d.iterdir())
+                   for name in FIRST_RUN_MODULES)
+
+
+def _quoted(path) -> str:
+    return shlex.quote(str(path))
+
+
+def _longer(iteration: int) -> int:
+    """An example --iterations that trains a finished run further: twice as long."""
+    return max(2 * iteration, iteration + 1)
+
+
+def next_steps(run_dir: Path, checkpoint: Path | None, cfg, iteration: int) -> list[str]:
+    """What to run after training: the checkpoint, then evaluate / view / export / train further with the
+    actual paths, and TensorBoard only when the run wrote event files."""
+    if checkpoint is None:
+        return [f"run folder: {run_dir} (no checkpoint saved)"]
+    ckpt = _quoted(checkpoint)
+    types = tuple(cfg.env.terrain.types)
+    terrain = "" if types == ("all",) else f" --terrain {','.join(types)}"
+    commands = [
+        (f"afr-newton evaluate {ckpt}{terrain}", "success rate and recovery time"),
+        (f"afr-newton view {ckpt}{terrain}", "watch it in the browser"),
+        (f"afr-newton export {ckpt} --out {_quoted(run_dir / 'exported')}", "TorchScript + ONNX + policy.json"),
+    ]
+    if iteration < cfg.iterations:  # stopped early
+        commands.append((f"afr-newton train --resume {_quoted(run_dir)}", f"go on to iteration {cfg.iterations}"))
+    else:
+        commands.append((f"afr-newton train --resume {_quoted(run_dir)} --iterations {_longer(iteration)}",
+                         "train further (--iterations is the new total)"))
+    if any(run_dir.glob("events.out.tfevents.*")):
+        commands.append((f"tensorboard --logdir {_quoted(run_dir)}", "the training curves"))
+    return [f"run folder: {run_dir}", f"checkpoint: {checkpoint}", "next:",
+            *(f"  {c}  # {why}" for c, why in commands)]
+
+
+def _check_runnable(cfg, device_flag: str | None) -> None:
+    """What building the env would reject only after seconds of imports and model building."""
+    import warp as wp
+
+    from .robots import get_robot
+    from .terrain import resolve_types
+
+    get_robot(cfg.env.robot)  # a ValueError lists the known robots
+    resolve_types(cfg.env.terrain.types)  # ... and the terrain names
+    if cfg.env.device.startswith("cuda") and not wp.is_cuda_available():
+        raise ValueError(f"--device {device_flag or cfg.env.device}: this machine has no CUDA GPU (or no NVIDIA "
+                         "driver); use --device cpu")
+
+
 def _terrain_types(arg: str) -> tuple[str, ...]:
     return tuple(t.strip() for t in arg.split(",") if t.strip())
 
 
 def cmd_train(args) -> int:
-    import torch
+    from . import distributed
+    from .checkpoint import latest_checkpoint, load_checkpoint
+    from .config import TrainCfg, apply_override, randomization_preset, train_cfg_from_dict
 
-    from .checkpoint import latest_checkpoint
-    from .config import TrainCfg, randomization_preset
-    from .env import FallRecoveryEnv
-    from .logger import TrainLogger
-    from .runner import OnPolicyRunner, config_from_checkpoint
-
-    resume_path = None
+    resume_path, done = None, 0
     if args.resume:
         p = Path(args.resume)
         resume_path = latest_checkpoint(p) if p.is_dir() else p
         if resume_path is None:
             raise SystemExit(f"--resume {p}: no model_*.pt in that folder")
-        cfg = config_from_checkpoint(resume_path)
+        data = load_checkpoint(resume_path)
+        cfg, done = train_cfg_from_dict(data["config"]), int(data["iteration"])
+        del data
         run_dir = resume_path.parent
         if args.iterations is not None:
             cfg.iterations = args.iterations
@@ -94,23 +164,38 @@ def cmd_train(args) -> int:
         cfg.save_interval = args.save_interval
         name = args.run_name or f"{args.robot}_{args.variant}_{args.terrain.replace(',', '+')}_s{args.seed}"
         run_dir = Path(args.log_dir) / name
-        existing = latest_checkpoint(run_dir)
-        if existing is not None:  # a new run would overwrite its checkpoints and log
-            raise ValueError(f"{run_dir} already holds a run ({existing.name}): continue it with "
-                             f"`afr-newton train --resume {run_dir}`, or start another with --run-name NAME")
-    from .config import apply_override
-
     for assignment in args.set or ():
         apply_override(cfg, assignment)  # a ValueError names the fields that exist
-    from . import distributed
-
     dist_info = distributed.from_environment()
     device = args.device or _device_default()
     if device.startswith("cuda"):
         device = f"cuda:{dist_info.local_rank}" if dist_info.enabled else ("cuda:0" if device == "cuda" else device)
-    distributed.init(dist_info, device)
     cfg.env.device = device
+    # the arguments and the config first: a bad one is reported as itself, not as "the run exists"
     cfg.validate()
+    _check_runnable(cfg, args.device)
+    lead = dist_info.rank == 0
+    if resume_path is not None and done >= cfg.iterations:
+        if lead:
+            state = (f"is complete ({done} iterations)" if done == cfg.iterations
+                     else f"has trained {done} iterations, past --iterations {cfg.iterations}")
+            print(f"{run_dir} {state}: nothing to train. To train it further, give --iterations the new "
+                  f"total: afr-newton train --resume {_quoted(run_dir)} --iterations {_longer(done)}")
+        return 0
+    if resume_path is None:
+        existing = latest_checkpoint(run_dir)
+        if existing is not None:  # a new run would overwrite its checkpoints and log
+            raise ValueError(f"{run_dir} already holds a run ({existing.name}): continue it with "
+                             f"`afr-newton train --resume {run_dir}`, or start another with --run-name NAME")
+    if lead and kernel_cache_cold(device):
+        print(COMPILING, flush=True)
+    import torch
+
+    from .env import FallRecoveryEnv
+    from .logger import TrainLogger
+    from .runner import OnPolicyRunner
+
+    distributed.init(dist_info, device)
     env_cfg = dataclasses.replace(cfg.env, seed=cfg.env.seed + dist_info.rank)  # each rank its own worlds
     env = FallRecoveryEnv(env_cfg)
     runner = OnPolicyRunner(env, cfg, log_dir=run_dir, **distributed.hooks(dist_info))
@@ -119,7 +204,6 @@ def cmd_train(args) -> int:
         print(f"resumed from {resume_path} at iteration {runner.iteration}")
     elif cfg.init_at_random_ep_len:
         env.randomize_episode_steps(seed=env_cfg.seed)
-    lead = dist_info.rank == 0
     if lead:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
@@ -137,7 +221,7 @@ def cmd_train(args) -> int:
     if remaining == 0 and runner.iteration == 0:
         runner.save(run_dir / "model_0.pt")
     if lead:
-        print(f"run folder: {run_dir}  (TensorBoard: tensorboard --logdir {run_dir})")
+        print("\n".join(next_steps(run_dir, latest_checkpoint(run_dir), cfg, runner.iteration)))
     del torch
     return 0
 
@@ -168,7 +252,6 @@ def cmd_view(args) -> int:
     from .viewer import view
 
     device = args.device or _device_default()
-    print(f"viewer on http://{args.host}:{args.port}")
     n = view(args.checkpoint, terrain=_terrain_types(args.terrain), num_envs=args.num_envs, robot=args.robot,
              device="cuda:0" if device == "cuda" else device, host=args.host, port=args.port, steps=args.steps,
              record=args.record, realtime=not args.fast)

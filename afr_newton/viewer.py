@@ -35,6 +35,7 @@ def view(checkpoint, *, terrain=("all",), num_envs: int = 16, robot: str | None 
     env_cfg.terrain = TerrainCfg(types=tuple(terrain), curriculum=False, seed=seed, collision="global")
     env = FallRecoveryEnv(env_cfg)
     viewer = ViewerViser(host=host, port=port, record_to_viser=record, verbose=False)
+    print(f"viewer on http://{host}:{port}", flush=True)
     viewer.set_model(env.scene.model)
     _, hist, _ = env.get_observations()
     shown, sim_time = 0, 0.0

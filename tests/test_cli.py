@@ -8,7 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from afr_newton.cli import main
+import pytest
+
+from afr_newton import cli
+from afr_newton.cli import COMPILING, main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,17 +30,40 @@ def test_terrain_export(tmp_path):
     assert len(usd.GetFaceVertexCountsAttr().Get()) == len(obj.faces)
 
 
-def test_train_resume_evaluate(tmp_path, capsys):
+def test_train_resume_evaluate(tmp_path, capsys, monkeypatch):
     args = ["train", "--device", "cpu", "--terrain", "flat", "--num-envs", "4", "--steps-per-env", "4",
             "--save-interval", "1", "--log-dir", str(tmp_path), "--run-name", "r", "--no-progress"]
-    assert main(args + ["--iterations", "2", "--set", "env.reward_params.upright_epsilon=0.3"]) == 0
+    with monkeypatch.context() as m:
+        m.setattr(cli, "kernel_cache_cold", lambda device: True)  # as on a machine's first run
+        assert main(args + ["--iterations", "2", "--set", "env.reward_params.upright_epsilon=0.3"]) == 0
     run = tmp_path / "r"
+    out = capsys.readouterr().out
+    assert out.startswith(COMPILING + "\n")
+    # where the checkpoint is and what to run next, with the real paths
+    assert f"checkpoint: {run / 'model_2.pt'}\n" in out
+    for command in (f"afr-newton evaluate {run / 'model_2.pt'} --terrain flat",
+                    f"afr-newton view {run / 'model_2.pt'} --terrain flat",
+                    f"afr-newton export {run / 'model_2.pt'} --out {run / 'exported'}",
+                    f"afr-newton train --resume {run} --iterations 4"):
+        assert command in out
+    assert (f"tensorboard --logdir {run}" in out) == any(run.glob("events.out.tfevents.*"))
     assert (run / "model_2.pt").exists() and (run / "config.json").exists()
+    # a checkpoint gets the permissions of every other file the run writes (0644 under umask 022)
+    assert stat.S_IMODE((run / "model_2.pt").stat().st_mode) == stat.S_IMODE((run / "config.json").stat().st_mode)
     assert json.loads((run / "config.json").read_text())["env"]["reward_params"]["upright_epsilon"] == 0.3
+    assert cli.kernel_cache_cold("cpu") is False  # the kernels that run compiled are in Warp's cache now
     assert main(["train", "--resume", str(run), "--iterations", "3", "--no-progress"]) == 0
-    assert "resumed from" in capsys.readouterr().out and (run / "model_3.pt").exists()
+    out = capsys.readouterr().out
+    assert "resumed from" in out and (run / "model_3.pt").exists() and COMPILING not in out
     rows = list(csv.DictReader(open(run / "progress.csv")))
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    # a finished run resumed as it is: nothing to do, and the command that trains it further
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    assert (f"{run} is complete (3 iterations): nothing to train. To train it further, give --iterations the "
+            f"new total: afr-newton train --resume {run} --iterations 6") in capsys.readouterr().out
+    assert main(["train", "--resume", str(run), "--iterations", "2", "--no-progress"]) == 0
+    assert "has trained 3 iterations, past --iterations 2" in capsys.readouterr().out
+    assert len(list(csv.DictReader(open(run / "progress.csv")))) == 3 and not (run / "model_4.pt").exists()
     # a new run under the same name would overwrite it: refused, with the command that continues it
     assert main(args + ["--iterations", "2"]) == 2
     assert "--resume" in capsys.readouterr().err and (run / "model_3.pt").exists()
@@ -60,7 +86,8 @@ def test_train_resume_evaluate(tmp_path, capsys):
     rec = tmp_path / "play.viser"
     assert main(["view", str(run / "model_3.pt"), "--terrain", "flat", "--num-envs", "2", "--steps", "3", "--fast",
                  "--device", "cpu", "--port", str(port), "--record", str(rec)]) == 0
-    assert "showed 3 steps" in capsys.readouterr().out and rec.stat().st_size > 1000
+    out = capsys.readouterr().out
+    assert f"viewer on http://127.0.0.1:{port}" in out and "showed 3 steps" in out and rec.stat().st_size > 1000
 
 
 def test_bad_input_is_a_clear_error(tmp_path, capsys):
@@ -74,23 +101,58 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
-def test_warp_starts_without_the_no_cuda_driver_warning(capfd):
-    from afr_newton import NO_CUDA_DRIVER, without_native_line
+def test_arguments_are_checked_before_the_run_exists_check(tmp_path, capsys):
+    """A bad argument is reported as itself even where the run name is taken (checked last, as it only
+    matters when everything else would run)."""
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "model_5.pt").write_bytes(b"")
+    args = ["train", "--device", "cpu", "--num-envs", "2", "--iterations", "1", "--log-dir", str(tmp_path),
+            "--run-name", "r", "--no-progress"]
+    for extra, expected in ((["--set", "ppo.no_such_field=1"], "no field 'no_such_field'"),
+                            (["--num-envs", "0"], "num_envs must be a positive integer, got 0"),
+                            (["--robot", "rover"], "unknown robot 'rover'"),
+                            (["--terrain", "lava"], "unknown terrain type 'lava'")):
+        assert main(args + extra) == 2
+        err = capsys.readouterr().err
+        assert expected in err and "already holds a run" not in err and len(err.strip().splitlines()) == 1
+    assert main(args) == 2
+    assert "already holds a run (model_5.pt)" in capsys.readouterr().err
+    # view checks the checkpoint before it says where the viewer is
+    assert main(["view", str(tmp_path / "nope.pt"), "--device", "cpu"]) == 2
+    captured = capsys.readouterr()
+    assert "does not exist" in captured.err and "viewer on" not in captured.out
 
-    def noisy_init():
-        os.write(2, b"Warp CUDA warning: Could not find or load the NVIDIA CUDA driver. GPU execution will not "
-                    b"be available.\n")
-        os.write(2, b"Warp CUDA error: some other problem\n")
-        return 7
 
-    assert without_native_line(noisy_init, NO_CUDA_DRIVER) == 7
-    err = capfd.readouterr().err
-    assert "some other problem" in err and NO_CUDA_DRIVER not in err
-    # and Warp itself, started in a fresh interpreter as the CLI starts it
-    run = subprocess.run([sys.executable, "-c", "import afr_newton, warp; afr_newton.quiet_warp(); "
-                          "print(warp.get_device())"], capture_output=True, text=True, cwd=ROOT, check=True,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert NO_CUDA_DRIVER not in run.stderr and run.stdout.strip() in ("cpu", "cuda:0")
+@pytest.mark.skipif(__import__("warp").is_cuda_available(), reason="needs a machine without CUDA")
+def test_cuda_requested_without_a_gpu_is_a_clear_error(tmp_path, capsys):
+    assert main(["train", "--device", "cuda", "--num-envs", "2", "--iterations", "1", "--log-dir", str(tmp_path),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "--device cuda: this machine has no CUDA GPU" in err and "use --device cpu" in err
+
+
+def test_next_steps_name_tensorboard_only_with_event_files(tmp_path):
+    from afr_newton.config import TrainCfg
+
+    cfg = TrainCfg()
+    cfg.iterations = 20
+    ckpt = tmp_path / "model_20.pt"
+    lines = cli.next_steps(tmp_path, ckpt, cfg, 20)
+    assert lines[:3] == [f"run folder: {tmp_path}", f"checkpoint: {ckpt}", "next:"]
+    assert not any("tensorboard" in line for line in lines)
+    assert any(f"--resume {tmp_path} --iterations 40" in line for line in lines)
+    (tmp_path / "events.out.tfevents.1.host.1.0").write_bytes(b"")
+    assert any(f"tensorboard --logdir {tmp_path}" in line for line in cli.next_steps(tmp_path, ckpt, cfg, 20))
+    # stopped early (Ctrl-C): resuming without --iterations goes on to the configured total
+    assert any(line.strip().startswith(f"afr-newton train --resume {tmp_path}  ")
+               for line in cli.next_steps(tmp_path, ckpt, cfg, 7))
+
+
+def test_kernel_cache_cold_in_an_empty_cache(tmp_path, monkeypatch):
+    import warp as wp
+
+    monkeypatch.setattr(wp.config, "kernel_cache_dir", str(tmp_path))
+    assert cli.kernel_cache_cold("cpu") is True
 
 
 def test_checkpoint_mode_follows_the_umask(tmp_path):
@@ -110,3 +172,22 @@ def test_checkpoint_mode_follows_the_umask(tmp_path):
         assert stat.S_IMODE((tmp_path / "a.pt").stat().st_mode) == 0o640
     finally:
         os.umask(old)
+
+
+def test_warp_starts_without_the_no_cuda_driver_warning(capfd):
+    from afr_newton import NO_CUDA_DRIVER, without_native_line
+
+    def noisy_init():
+        os.write(2, b"Warp CUDA warning: Could not find or load the NVIDIA CUDA driver. GPU execution will not "
+                    b"be available.\n")
+        os.write(2, b"Warp CUDA error: some other problem\n")
+        return 7
+
+    assert without_native_line(noisy_init, NO_CUDA_DRIVER) == 7
+    err = capfd.readouterr().err
+    assert "some other problem" in err and NO_CUDA_DRIVER not in err
+    # and Warp itself, started in a fresh interpreter as the CLI starts it
+    run = subprocess.run([sys.executable, "-c", "import afr_newton, warp; afr_newton.quiet_warp(); "
+                          "print(warp.get_device())"], capture_output=True, text=True, cwd=ROOT, check=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert NO_CUDA_DRIVER not in run.stderr and run.stdout.strip() in ("cpu", "cuda:0")
