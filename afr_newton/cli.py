@@ -226,12 +226,16 @@ def cmd_train(args) -> int:
     return 0
 
 
+POLICY_HELP = ("a model_*.pt, a run folder (its latest checkpoint), an export folder, or a shipped policy's name "
+               "(assets/policies/, e.g. go1_flat)")
+
+
 def cmd_evaluate(args) -> int:
     from .evaluate import evaluate_checkpoint
 
     device = args.device or _device_default()
     result = evaluate_checkpoint(
-        args.checkpoint, terrains=_terrain_types(args.terrain), episodes=args.episodes, robot=args.robot,
+        args.policy, terrains=_terrain_types(args.terrain), episodes=args.episodes, robot=args.robot,
         device="cuda:0" if device == "cuda" else device, seed=args.seed, randomization=args.randomization,
         out_dir=args.out,
     )
@@ -242,7 +246,7 @@ def cmd_evaluate(args) -> int:
 def cmd_export(args) -> int:
     from .export import export_policy
 
-    paths = export_policy(args.checkpoint, args.out, onnx=not args.no_onnx)
+    paths = export_policy(args.policy, args.out, onnx=not args.no_onnx)
     for p in paths:
         print(p)
     return 0
@@ -252,7 +256,7 @@ def cmd_view(args) -> int:
     from .viewer import view
 
     device = args.device or _device_default()
-    n = view(args.checkpoint, terrain=_terrain_types(args.terrain), num_envs=args.num_envs, robot=args.robot,
+    n = view(args.policy, terrain=_terrain_types(args.terrain), num_envs=args.num_envs, robot=args.robot,
              device="cuda:0" if device == "cuda" else device, host=args.host, port=args.port, steps=args.steps,
              record=args.record, realtime=not args.fast)
     print(f"showed {n} steps")
@@ -303,7 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser("evaluate", aliases=["play"], help="success rate and recovery time per terrain (Table III)")
-    e.add_argument("checkpoint")
+    e.add_argument("policy", metavar="POLICY", help=POLICY_HELP)
     e.add_argument("--terrain", default="all")
     e.add_argument("--episodes", type=int, default=50)
     e.add_argument("--robot", default=None, help="zero-shot transfer: evaluate on another robot")
@@ -314,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_evaluate)
 
     v = sub.add_parser("view", help="watch the policy recover in a viser web viewer")
-    v.add_argument("checkpoint")
+    v.add_argument("policy", metavar="POLICY", help=POLICY_HELP)
     v.add_argument("--terrain", default="all")
     v.add_argument("--num-envs", type=int, default=16)
     v.add_argument("--robot", default=None)
@@ -327,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_view)
 
     x = sub.add_parser("export", help="TorchScript + ONNX + JSON deployment spec")
-    x.add_argument("checkpoint")
+    x.add_argument("policy", metavar="POLICY", help=POLICY_HELP)
     x.add_argument("--out", required=True)
     x.add_argument("--no-onnx", action="store_true")
     x.set_defaults(func=cmd_export)

@@ -24,7 +24,8 @@ from dataclasses import dataclass, field
 class RewardWeights:
     """Weights w_i of the reward terms, Table I of the paper (names as the paper's). Each field is the weight of
     the term of the same name in ``kernels/rewards.py``'s table; the table's order is the column order of
-    ``info["reward_terms"]`` (``kernels.rewards.REWARD_TERMS``). Every weight is Table I's."""
+    ``info["reward_terms"]`` (``kernels.rewards.REWARD_TERMS``). Every weight is Table I's except ``stand_still``, our
+    addition. The formula each term computes is chosen in ``RewardParams`` (``*_form``: Table I as printed, or ours)."""
 
     base_orientation: float = -0.5  # g_xy^2, horizontal part of the projected gravity [1]
     upright_orientation: float = 6.0  # exp(-(g_z + 1)^2 / (2 eps^2)) [1]
@@ -37,8 +38,20 @@ class RewardWeights:
     joint_velocity: float = -1.0e-2  # ||qd||^2 [rad^2/s^2]
     base_ground_contact: float = -0.2  # 1[trunk touches terrain] [1]
     position_limits: float = -1.0  # joints outside the soft position limits [joints]
-    angular_velocity_limit: float = -0.1  # sum_j clip(|qd_j| - 0.8 qd_max_j, 0, 1) [rad/s]
+    angular_velocity_limit: float = -0.1  # max(||qd|| - 0.8, 0) [rad/s]
     action_smoothing: float = -0.05  # ||a_t - a_{t-1}||^2 + ||a_t - 2 a_{t-1} + a_{t-2}||^2 [1]
+    # ours, an addition to Table I: the stillness the success rule asks for, paid upright on four feet [1]
+    stand_still: float = 4.0
+
+
+#: RewardParams field -> its readings, in the order of the reward kernel's ``forms`` vector (the index is
+#: the kernel's constant); the first is always the paper's formula as printed.
+REWARD_FORMS: dict[str, tuple[str, ...]] = {
+    "base_orientation_form": ("literal", "tilt"),
+    "target_height_form": ("literal", "ramp"),
+    "target_posture_form": ("literal", "norm"),
+    "angular_velocity_limit_form": ("literal", "soft_limit"),
+}
 
 
 @dataclass
@@ -48,13 +61,25 @@ class RewardParams:
     Penalty curriculum: in training iteration j the weights of the penalty group (the Motor Control and Motion
     Smoothness terms, ``kernels.rewards.PENALTY_CURRICULUM_TERMS``) are multiplied by
     k_c = start ** (rate ** j), which rises from ``start`` towards 1 (k_{j+1} = k_j ** rate); start = 1 keeps
-    Table I's weights throughout. How the values were found: git history and benchmarks/RESULTS.md."""
+    Table I's weights throughout. How the values were found: git history and benchmarks/RESULTS.md.
 
+    Readings (``*_form``, ``kernels.rewards.READINGS``): "literal" is Table I's formula as printed; the defaults
+    are ours, chosen so that each term pays all the way from lying to standing (tests/test_reward_path.py)."""
+
+    # base orientation: "literal" g_xy^2 (0 lying on the back) | "tilt" 1 + g_z |g_z| (falls over the whole roll)
+    base_orientation_form: str = "tilt"
+    # target height: "literal" exp(-((h_target - h) / sigma)^2), h above the terrain | "ramp" clip(h / h_target,
+    # 0, 1), h the base above the mean of the feet along the trunk's up axis (0 or less on the back or side)
+    target_height_form: str = "ramp"
+    # target posture: "literal" exp(-||q - q_stand||^2 / sigma^2) | "norm" exp(-||q - q_stand|| / sigma)
+    target_posture_form: str = "norm"
+    # angular velocity limit: "literal" max(||qd|| - 0.8, 0) | "soft_limit" sum_j clip(|qd_j| - 0.8 qd_max_j, 0, 1)
+    angular_velocity_limit_form: str = "literal"
     upright_epsilon: float = 0.1  # eps on |g_z + 1| of the upright term and the posture gate [1] (~26 deg); ours
-    target_height_sigma: float = 1.0  # sigma of the target-height term [m]; 1 is Table I's form
-    target_posture_sigma: float = 1.0  # sigma of the target-posture term [rad]; 1 is Table I's form
-    joint_velocity_soft_fraction: float = 0.8  # Angular Velocity Limit's soft limit, x qd_max [1]; Table I's 0.8, read
-    joint_velocity_excess_clip: float = 1.0  # Angular Velocity Limit's per-joint clip [rad/s]; ours
+    target_height_sigma: float = 1.0  # sigma of the literal target-height term [m]; 1 is Table I's form
+    target_posture_sigma: float = 2.0  # sigma of the target-posture term [rad]; 1 with the literal form is Table I's
+    joint_velocity_soft_fraction: float = 0.8  # soft_limit Angular Velocity Limit's soft limit, x qd_max [1]
+    joint_velocity_excess_clip: float = 1.0  # soft_limit Angular Velocity Limit's per-joint clip [rad/s]; ours
     soft_position_fraction: float = 0.95  # Position Limits' soft range, x the URDF range [1]; ours (legged_gym)
     scale_by_dt: bool = True  # multiply every weighted term by the policy dt; legged_gym's convention
     only_positive_rewards: bool = False  # clip each step's total at 0 (terms stay unclipped); legged_gym option
@@ -199,11 +224,7 @@ class TerrainCfg:
     curriculum: bool = True
     # What moves a world one level up when its episode ends (our choice; the paper does not say).
     # "success": the stable-standing test held for SuccessCfg.hold_steps. "standing": that, or an episode
-    # that timed out standing: level (SuccessCfg.max_gravity_z), trunk free and at least
-    # SuccessCfg.min_height_fraction high at its last step (feet and velocities are not asked). Under
-    # the exploration noise of training a policy that always succeeds with its mean action passed the
-    # 100-step test in 0 of 32 episodes (benchmarks/RESULTS.md, "Why training never succeeds"), so with
-    # "success" the curriculum could only move worlds down.
+    # that timed out with its last step meeting the success rule (the hold not asked); ours.
     curriculum_promotion: str = "standing"
     # How the physics sees the terrain's boxes (our choice, measured in benchmarks/RESULTS.md):
     # "global": every box is one static shape shared by all worlds (world -1);
@@ -241,11 +262,13 @@ class SuccessCfg:
     conditions of ``kernels/terminations.py``'s table. How the values were found: git history and
     benchmarks/RESULTS.md."""
 
-    max_gravity_z: float = -0.95  # level: g_z <= this [1] (tilt under ~18 deg); ours
-    min_height_fraction: float = 0.5  # tall enough: base height above the terrain >= this x nominal [1]; ours
-    min_feet_in_contact: int = 4  # on its feet: feet in contact (RewardParams' force threshold), at least; ours
-    max_lin_speed: float = 0.3  # still: base speed below this [m/s]; ours
-    max_ang_speed: float = 0.5  # still: base angular speed below this [rad/s]; ours
+    # level: g_z <= this (tilt under ~18 deg), or the same tilt to the plane through the feet where all four
+    # are loaded [1]; ours
+    max_gravity_z: float = -0.95
+    min_height_fraction: float = 0.75  # tall enough: base above the mean height of its feet >= this x nominal [1]
+    min_feet_in_contact: int = 4  # on its feet: feet in contact (RewardParams' force threshold), at least
+    max_lin_speed: float = 0.3  # still: base speed below this [m/s]
+    max_ang_speed: float = 0.5  # still: base angular speed below this [rad/s]
     hold_steps: int = 100  # success once stable standing held this many consecutive steps; Implementation Details
     upright_gravity_z: float = -0.9  # logging only: an episode ending with g_z <= this ends upright [1]; ours
 
@@ -312,6 +335,9 @@ class EnvCfg:
     # 0.5 no CPU A/B learned to roll over from supine, at 1 with correlated noise and the penalty
     # curriculum it did; benchmarks/RESULTS.md, "Rolling over from supine".)
     action_scale: float = 1.0
+    # The pose the action is an offset from, q* = q_ref + s a (ours; the paper does not say): "q_init" (the
+    # folded start pose) or "q_stand" (the zero action holds the stand).
+    action_reference: str = "q_init"
     history_length: int = 5  # H = 5 (Estimator Encoder section)
     rewards: RewardWeights = field(default_factory=RewardWeights)
     reward_params: RewardParams = field(default_factory=RewardParams)
@@ -319,7 +345,9 @@ class EnvCfg:
     terrain: TerrainCfg = field(default_factory=TerrainCfg)
     obs_scales: ObsScales = field(default_factory=ObsScales)
     success: SuccessCfg = field(default_factory=SuccessCfg)
-    reset: ResetCfg = field(default_factory=ResetCfg)
+    # Training starts at any tilt (ours: random falls, upright starts included; ResetCfg() is the paper's
+    # supine start, which evaluation always uses).
+    reset: ResetCfg = field(default_factory=lambda: ResetCfg(max_tilt_deg=180.0))
     contacts: ContactCfg = field(default_factory=ContactCfg)
     solver: SolverCfg = field(default_factory=SolverCfg)
     # Start level and in the stand pose instead of supine (tests of the success logic, play).
@@ -343,6 +371,8 @@ class EnvCfg:
         if not -1.0 <= self.success.upright_gravity_z < 0.0:
             raise ValueError(f"SuccessCfg.upright_gravity_z must be in [-1, 0) (g_z of an upright base is -1), "
                              f"got {self.success.upright_gravity_z}")
+        if self.action_reference not in ("q_init", "q_stand"):
+            raise ValueError(f"EnvCfg.action_reference must be 'q_init' or 'q_stand', got {self.action_reference!r}")
         if self.history_length < 1:
             raise ValueError("EnvCfg.history_length must be >= 1")
         if self.action_scale <= 0.0:
@@ -352,6 +382,9 @@ class EnvCfg:
             raise ValueError("RewardParams.upright_epsilon, target_height_sigma and target_posture_sigma must be > 0")
         if not (0.0 < rp.penalty_curriculum_start <= 1.0 and 0.0 < rp.penalty_curriculum_rate <= 1.0):
             raise ValueError("RewardParams.penalty_curriculum_start and penalty_curriculum_rate must be in (0, 1]")
+        for name, choices in REWARD_FORMS.items():
+            if getattr(rp, name) not in choices:
+                raise ValueError(f"RewardParams.{name} must be one of {', '.join(choices)}, got {getattr(rp, name)!r}")
         if not (0.0 < self.reward_params.soft_position_fraction <= 1.0):
             raise ValueError("RewardParams.soft_position_fraction must be in (0, 1]")
         if self.terrain.num_levels < 1 or self.terrain.tile_size <= 1.0:
@@ -560,6 +593,11 @@ def to_dict(cfg) -> dict:
 #: behaving as it did (its saved config has no entry for them): new rigid-body draws at every reset,
 #: white exploration noise, and a noise correlation that stays constant.
 ADDED_LATER: dict[tuple[type, str], object] = {
+    (RewardWeights, "stand_still"): 0.0,
+    (RewardParams, "base_orientation_form"): "literal",
+    (RewardParams, "target_height_form"): "literal",
+    (RewardParams, "target_posture_form"): "literal",
+    (RewardParams, "angular_velocity_limit_form"): "soft_limit",
     (DomainRandomization, "rigid_body_interval"): 1,
     (PPOCfg, "noise_correlation"): 0.0,
     (PPOCfg, "noise_correlation_decay"): 0,

@@ -4,16 +4,20 @@ Warp kernels, handed to torch zero-copy.
 Spec (the paper's Method and Experiments sections; issue 2's readings):
 
 - Worlds: ``num_envs`` copies of the robot, one per Newton world, on one shared static terrain.
-- Episode: starts supine (base upside down, random yaw, tilt up to ``ResetCfg.max_tilt_deg``, joints
+- Episode: starts fallen (base upside down, random yaw, tilted by up to ``ResetCfg.max_tilt_deg``: 30 deg,
+  supine, in the paper and in evaluation; 180, any orientation, in training by default; joints
   around q_init), lowest point 0-5 cm above the terrain at a spawn point of the world's tile. Ends by
-  **success** once stable standing (``SuccessCfg``) has held ``hold_steps`` = 100 consecutive steps, by
+  **success** once stable standing (``SuccessCfg``: level to gravity or to the plane of its four loaded feet,
+  trunk free, base >= 0.75 x the standing height above its feet, nearly still) has held ``hold_steps`` = 100
+  consecutive steps, by
   **time-out** after ``episode_length`` = 350 steps (7 s at 50 Hz), or when the physics of the world
   diverges (a non-finite number, or a speed past ``SolverCfg``'s divergence bounds, a blow-up that is
   still finite): such a world is reset at once and counted; no NaN reaches the returned tensors, its
   reward is 0 and ``info["nonfinite"]`` flags the step (the runner bootstraps it from the last good state,
   leaves it out of the episode statistics, and the curriculum keeps its level). Done worlds reset inside
   ``step``.
-- Action a_t (12, policy joint order of the RobotSpec): q* = q_init + s a_t, s = ``action_scale``;
+- Action a_t (12, policy joint order of the RobotSpec): q* = q_ref + s a_t, s = ``action_scale``, q_ref
+  the pose ``EnvCfg.action_reference`` names (q_init or q_stand);
   tau = strength * (k_p (q* - q) - k_d qd) clipped at the effort limits, every physics substep.
 - Observation o_t (42) = [omega_b * 0.25 (3), g_b (3), (q - q_init) (12), qd * 0.05 (12), a_{t-1} (12)]
   (scales in ``ObsScales``), omega and g in the base frame, a_{t-1} the raw policy output.
@@ -25,7 +29,8 @@ Spec (the paper's Method and Experiments sections; issue 2's readings):
   foot contact forces (12): per foot the world-frame force [N]];
   h: 17 x 11 points at 0.1 m around the base, yaw-aligned, x-major, terrain height minus base height
   [m] clipped to +-1 m and scaled by 5.
-- Reward: the K = 13 terms of Table I (the table of ``kernels/rewards.py``), weighted, times dt.
+- Reward: the K = 14 terms of the table of ``kernels/rewards.py`` (Table I and our stand-still term), in the
+  readings ``RewardParams.*_form`` chooses, weighted, times dt.
 
 ``step`` returns ``obs, critic_state, rewards, dones, info``; the tensors are views of the env's buffers
 (overwritten by the next step: copy what you keep). ``info`` holds ``obs_history``, ``time_outs``
@@ -43,16 +48,25 @@ from __future__ import annotations
 import math
 import warnings
 
+import newton
 import numpy as np
 import torch
 import warp as wp
 
-import newton
-
 from . import default_device
 from .config import EnvCfg
-from .kernels import (actuation, collision_zones, contacts, height_map, observations, randomization, resets, rewards,
-                      state, terminations)
+from .kernels import (
+    actuation,
+    collision_zones,
+    contacts,
+    height_map,
+    observations,
+    randomization,
+    resets,
+    rewards,
+    state,
+    terminations,
+)
 from .kernels.observations import CRITIC_DIM, ETA_DIM, HEIGHT_DIM, OBS_DIM
 from .robots import RobotSpec, get_robot
 from .scene import PARKED_HALF, PARKED_Z, Scene, build_scene
@@ -123,7 +137,7 @@ class FallRecoveryEnv:
         self.max_episode_length = cfg.episode_length
         self.terrain = terrain or TerrainGrid.build(cfg.terrain)
         # the term and condition tables as they are now (kernels/rewards.py, kernels/terminations.py)
-        self.reward_table = rewards.TERMS
+        self.reward_table = rewards.table_for(cfg.reward_params)
         self.reward_term_names = tuple(t.name for t in self.reward_table)  # columns of info["reward_terms"]
         self.success_conditions = terminations.CONDITIONS
         with wp.ScopedDevice(self.device):
@@ -160,6 +174,7 @@ class FallRecoveryEnv:
         arr = lambda v: wp.array(np.asarray(v, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
         self.q_init = arr(spec.q_init)
         self.q_stand = arr(spec.q_stand)
+        self.action_offset = self.q_stand if cfg.action_reference == "q_stand" else self.q_init  # q* = offset + s a
         self.kp = arr(spec.kp)
         self.kd = arr(spec.kd)
         self.effort_limit = arr(spec.effort_limit)
@@ -193,6 +208,11 @@ class FallRecoveryEnv:
         self.nonfinite = z(n, dtype=int)
         self.base_height = z(n)
         self.terrain_z = z(n)
+        self.foot_bodies = wp.array(sc.foot_bodies, dtype=int, device=dev)
+        self.foot_pos = z(n, 4, dtype=wp.vec3)
+        self.stance_height = z(n)  # base height above the mean of the four feet [m]
+        self.support_height = z(n)  # the same along the trunk's up axis [m]
+        self.plane_cos = z(n)  # cos(trunk up axis, normal of the plane through the feet)
         # contacts
         self.foot_force = z(n, 4, dtype=wp.vec3)
         self.trunk_force = z(n)
@@ -209,6 +229,7 @@ class FallRecoveryEnv:
         self.terminal_critic = z(n, CRITIC_DIM)
         self.terminal_gravity = z(n, dtype=wp.vec3)  # g_b and base height at the end of the step, before resets
         self.terminal_base_height = z(n)
+        self.terminal_stance_height = z(n)
         self.height_points = wp.array(height_map.height_map_points(), dtype=wp.vec2, device=dev)
         # rewards / terminations
         nt = len(self.reward_table)
@@ -277,9 +298,11 @@ class FallRecoveryEnv:
             state.StepState, gravity_b=self.gravity_b, base_height=self.base_height, base_lin_vel=self.base_lin_vel,
             base_ang_vel=self.base_ang_vel, q=self.q, qd=self.qd, qd_prev=self.qd_prev, torques=self.torques,
             actions=self.actions, actions_prev=self.actions_prev, actions_prev2=self.actions_prev2,
-            foot_contact=self.foot_contact, trunk_contact=self.trunk_contact, nonfinite=self.nonfinite)
+            foot_contact=self.foot_contact, trunk_contact=self.trunk_contact, nonfinite=self.nonfinite,
+            stance_height=self.stance_height, support_height=self.support_height, plane_cos=self.plane_cos)
         self.robot_consts = state.make_struct(
-            state.RobotConsts, q_init=self.q_init, q_stand=self.q_stand, q_lower=self.q_lower, q_upper=self.q_upper,
+            state.RobotConsts, q_init=self.q_init, action_offset=self.action_offset, q_stand=self.q_stand,
+            q_lower=self.q_lower, q_upper=self.q_upper,
             soft_lower=self.soft_lower, soft_upper=self.soft_upper, qd_max=self.qd_max, kp=self.kp, kd=self.kd,
             effort_limit=self.effort_limit, nominal_height=spec.nominal_height)
         self.joint_map = state.make_struct(
@@ -298,7 +321,8 @@ class FallRecoveryEnv:
             target_height_sigma=rp.target_height_sigma, target_posture_sigma=rp.target_posture_sigma,
             joint_velocity_soft_fraction=rp.joint_velocity_soft_fraction,
             joint_velocity_excess_clip=rp.joint_velocity_excess_clip, dt=cfg.policy_dt,
-            scale=cfg.policy_dt if rp.scale_by_dt else 1.0, only_positive=int(rp.only_positive_rewards))
+            scale=cfg.policy_dt if rp.scale_by_dt else 1.0, only_positive=int(rp.only_positive_rewards),
+            still_lin_speed=sr.max_lin_speed, still_ang_speed=sr.max_ang_speed)
         self.termination_params = state.make_struct(
             terminations.TerminationParams, max_gravity_z=sr.max_gravity_z,
             min_height=sr.min_height_fraction * spec.nominal_height, min_feet=sr.min_feet_in_contact,
@@ -351,6 +375,9 @@ class FallRecoveryEnv:
             "gravity": t(self.gravity_b),
             "terminal_gravity": t(self.terminal_gravity),
             "terminal_base_height": t(self.terminal_base_height),
+            "stance_height": t(self.stance_height),
+            "terminal_stance_height": t(self.terminal_stance_height),
+            "foot_pos": t(self.foot_pos),
             "counters": t(self.counters),
             "nonfinite_actions": t(self.nonfinite_actions),
             "episode_step": t(self.episode_step),
@@ -364,13 +391,18 @@ class FallRecoveryEnv:
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
 
     def _gather(self) -> None:
+        sc = self.scene
         self._launch(state.gather_robot_state_kernel, self.num_envs, [
             self.state_0.joint_q, self.state_0.joint_qd, self.joint_map, self.divergence_bounds,
             self.base_pos, self.base_quat, self.base_lin_vel, self.base_ang_vel, self.q, self.qd, self.nonfinite,
         ])
         self._launch(_yaw_kernel, self.num_envs, [self.base_quat, self.base_yaw])
+        self._launch(state.stance_kernel, self.num_envs, [
+            self.state_0.body_q, sc.bodies_per_world, self.foot_bodies, sc.foot_radius, self.base_pos,
+            self.base_quat, self.nonfinite, self.foot_pos, self.stance_height, self.support_height, self.plane_cos,
+        ])
         self._launch(height_map.terrain_height_kernel, self.num_envs, [
-            self.mesh_id, self.has_mesh, self.base_pos, RAY_HEIGHT, self.base_height, self.terrain_z,
+            self.mesh_id, self.has_mesh, self.base_pos, 0.0, self.base_height, self.terrain_z,
         ])
 
     def _observe(self, mask: wp.array, use_mask: int) -> None:
@@ -535,6 +567,7 @@ class FallRecoveryEnv:
         wp.copy(self.terminal_critic, self.critic)
         wp.copy(self.terminal_gravity, self.gravity_b)
         wp.copy(self.terminal_base_height, self.base_height)
+        wp.copy(self.terminal_stance_height, self.stance_height)
         self.any_done.zero_()
         self._launch(_masks_kernel, n, [self.done, self.nonfinite, self.world_mask, self.counters, self.any_done])
         # The reset path (curriculum, randomization, MuJoCo's mass-dependent constants, new poses) only runs
@@ -713,7 +746,8 @@ class FallRecoveryEnv:
 
     def actions_for_pose(self, joint_pos) -> torch.Tensor:
         """The raw action whose PD target is ``joint_pos`` (12, policy order) in every world."""
-        a = ((np.asarray(joint_pos, dtype=np.float32) - np.asarray(self.spec.q_init, dtype=np.float32))
+        offset = self.spec.q_stand if self.cfg.action_reference == "q_stand" else self.spec.q_init
+        a = ((np.asarray(joint_pos, dtype=np.float32) - np.asarray(offset, dtype=np.float32))
              / self.cfg.action_scale)
         return torch.as_tensor(np.tile(a, (self.num_envs, 1)), device=self.torch_device)
 
@@ -761,6 +795,13 @@ class FallRecoveryEnv:
                     padded = np.zeros(contacts.NUM_COUNTERS, dtype=np.int32)
                     padded[: saved.size] = saved
                     self.counters.assign(padded)
+                    continue
+                if k in ("episode_sums", "final_sums") and data[f"env/{k}"].shape[1] < len(self.reward_table):
+                    # saved before the stand_still term: its column starts at 0
+                    saved = data[f"env/{k}"].cpu().numpy()
+                    padded = np.zeros((self.num_envs, len(self.reward_table)), dtype=np.float32)
+                    padded[:, : saved.shape[1]] = saved
+                    getattr(self, k).assign(padded)
                     continue
                 put(getattr(self, k), data[f"env/{k}"])
             for k in self._MODEL_ARRAYS:

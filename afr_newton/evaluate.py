@@ -1,6 +1,13 @@
 """Evaluation: success rate and recovery time per terrain (the paper's Table III), measured directly from
 the env's stable-standing test, never from the reward; torque profiles; zero-shot transfer to other robots.
 
+``evaluation.json`` (``EvalResult.to_json``) is the one evaluation schema, also for other simulators'
+evaluations: ``success_rule`` (every threshold of the rule, ``SuccessCfg``) and per terrain ``episodes``,
+``success_rate`` with its Wilson 95 % interval, ``recovery_time_s`` (mean and std over successes),
+``stance_height_fraction`` (median base height above the feet over the nominal standing height at the end
+of the successful episodes), ``upright_rate`` and ``levels`` (episodes and successes per difficulty
+level); missing values are null.
+
 Every world runs exactly one episode from its own random supine start (the paper's start poses, the
 default ``ResetCfg``, whatever start poses the policy was trained from); difficulty levels are drawn
 uniformly over the full range (no curriculum) with evaluation seeds distinct from training's. Besides
@@ -12,13 +19,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from .config import EnvCfg, ResetCfg, TerrainCfg, randomization_preset
+from .config import EnvCfg, ResetCfg, SuccessCfg, TerrainCfg, randomization_preset
 from .export import load_policy
 
 
@@ -29,6 +37,9 @@ class TerrainResult:
     successes: int
     recovery_times: list[float] = field(default_factory=list)
     upright: int = 0  # episodes that ended upright (successes included)
+    stance_heights: list[float] = field(default_factory=list)  # of the successes, x nominal standing height
+    level_episodes: list[int] = field(default_factory=list)  # per difficulty level
+    level_successes: list[int] = field(default_factory=list)
 
     @property
     def success_rate(self) -> float:
@@ -42,6 +53,39 @@ class TerrainResult:
     def mean_recovery_time(self) -> float:
         return float(np.mean(self.recovery_times)) if self.recovery_times else float("nan")
 
+    @property
+    def wilson_interval(self) -> tuple[float, float]:
+        return wilson_interval(self.successes, self.episodes)
+
+    def to_json(self) -> dict:
+        rt = self.recovery_times
+        return {
+            "terrain": self.terrain, "episodes": self.episodes, "successes": self.successes,
+            "success_rate": self.success_rate, "success_rate_wilson95": list(self.wilson_interval),
+            "recovery_time_s": {"mean": _finite(np.mean(rt)) if rt else None,
+                                "std": _finite(np.std(rt)) if rt else None},
+            "stance_height_fraction": _finite(np.median(self.stance_heights)) if self.stance_heights else None,
+            "upright_rate": self.upright_rate,
+            "levels": [{"level": k, "episodes": e, "successes": s}
+                       for k, (e, s) in enumerate(zip(self.level_episodes, self.level_successes, strict=True))],
+        }
+
+
+def _finite(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % by default); (0, 1) for n = 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    den = 1.0 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, mid - half), min(1.0, mid + half)
+
 
 @dataclass
 class EvalResult:
@@ -49,19 +93,31 @@ class EvalResult:
     variant: str
     rows: list[TerrainResult]
     torques: np.ndarray | None = None  # (T, 12) applied torques [N m] of one recovery
+    success_rule: dict = field(default_factory=lambda: dataclasses.asdict(SuccessCfg()))
+    randomization: str = "payload"
 
     def table(self) -> str:
-        lines = [f"robot {self.robot}, policy {self.variant}",
-                 "| terrain | episodes | success rate | recovery time [s] | ended upright |", "|---|---|---|---|---|"]
+        rule = self.success_rule
+        lines = [f"robot {self.robot}, policy {self.variant}, randomization {self.randomization}; success: "
+                 f"{rule['hold_steps']} steps level, four feet, trunk free, base >= {rule['min_height_fraction']} x "
+                 f"standing height above the feet, |v| < {rule['max_lin_speed']} m/s, |omega| < "
+                 f"{rule['max_ang_speed']} rad/s",
+                 "| terrain | episodes | success rate (95 % CI) | recovery time [s] | stance height | ended upright |",
+                 "|---|---|---|---|---|---|"]
         for r in self.rows:
-            lines.append(f"| {r.terrain} | {r.episodes} | {100 * r.success_rate:.0f}% | {r.mean_recovery_time:.2f} | "
-                         f"{100 * r.upright_rate:.0f}% |")
+            lo, hi = r.wilson_interval
+            j = r.to_json()
+            rt = j["recovery_time_s"]
+            rts = f"{rt['mean']:.2f} +- {rt['std']:.2f}" if rt["mean"] is not None else "-"
+            sh = f"{j['stance_height_fraction']:.2f}" if j["stance_height_fraction"] is not None else "-"
+            rate = f"{100 * r.success_rate:.0f}% ({100 * lo:.0f}-{100 * hi:.0f})"
+            lines.append(f"| {r.terrain} | {r.episodes} | {rate} | "
+                         f"{rts} | {sh} | {100 * r.upright_rate:.0f}% |")
         return "\n".join(lines)
 
     def to_json(self) -> dict:
-        return {"robot": self.robot, "variant": self.variant, "rows": [
-            {"terrain": r.terrain, "episodes": r.episodes, "success_rate": r.success_rate,
-             "recovery_time_s": r.mean_recovery_time, "upright_rate": r.upright_rate} for r in self.rows]}
+        return {"robot": self.robot, "variant": self.variant, "randomization": self.randomization,
+                "success_rule": self.success_rule, "rows": [r.to_json() for r in self.rows]}
 
 
 @dataclass
@@ -73,6 +129,8 @@ class Episodes:
     final_gravity_z: np.ndarray  # g_z of the base at the episode's end (-1 = level, right side up)
     upright: np.ndarray  # ended upright: final g_z <= SuccessCfg.upright_gravity_z (successes included)
     torques: np.ndarray  # (T, 12) applied torques of one world [N m]
+    stance_height: np.ndarray  # m, base height above the feet at the episode's end
+    levels: np.ndarray  # difficulty level of each world's episode
 
 
 def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int | None = None,
@@ -86,8 +144,10 @@ def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int
     success = torch.zeros(n, dtype=torch.bool, device=env.torch_device)
     rtime = torch.full((n,), float("nan"), device=env.torch_device)
     final_gz = torch.full((n,), float("nan"), device=env.torch_device)
+    final_h = torch.full((n,), float("nan"), device=env.torch_device)
     torques = []
     env.reset()
+    levels = env.info["levels"].cpu().numpy().copy()
     _, hist, _ = env.get_observations()
     steps = max_steps or env.max_episode_length
     with torch.no_grad():
@@ -100,14 +160,16 @@ def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int
             success |= new & info["successes"]
             rtime = torch.where(new & info["successes"], info["recovery_time"], rtime)
             final_gz = torch.where(new, info["terminal_gravity"][:, 2], final_gz)
+            final_h = torch.where(new, info["terminal_stance_height"], final_h)
             finished |= done
             if on_step is not None:
                 on_step(t, info, ~finished)
             if bool(finished.all()):
                 break
     final_gz = torch.where(finished, final_gz, info["terminal_gravity"][:, 2]).cpu().numpy()
+    final_h = torch.where(finished, final_h, info["terminal_stance_height"]).cpu().numpy()
     return Episodes(success.cpu().numpy(), rtime.cpu().numpy(), final_gz,
-                    final_gz <= env.cfg.success.upright_gravity_z, np.asarray(torques))
+                    final_gz <= env.cfg.success.upright_gravity_z, np.asarray(torques), final_h, levels)
 
 
 def evaluation_env_cfg(train_env: EnvCfg, *, terrains=("all",), episodes: int = 50, robot: str | None = None,
@@ -143,11 +205,17 @@ def evaluate_checkpoint(checkpoint, *, terrains=("all",), episodes: int = 50, ro
     ep = run_episodes(env, ac.act_inference)
     type_of = env.info["terrain_types"].cpu().numpy()
     rows = []
+    nominal = env.spec.nominal_height
     for k, name in enumerate(env.terrain.types):
         sel = type_of == k
-        rows.append(TerrainResult(name, int(sel.sum()), int(ep.success[sel].sum()),
-                                  [float(t) for t in ep.recovery_time[sel & ep.success]], int(ep.upright[sel].sum())))
-    result = EvalResult(env_cfg.robot, cfg.network.variant, rows, ep.torques)
+        ok = sel & ep.success
+        per_level = [(int((sel & (ep.levels == lv)).sum()), int((ok & (ep.levels == lv)).sum()))
+                     for lv in range(env.terrain.num_levels)]
+        rows.append(TerrainResult(
+            name, int(sel.sum()), int(ok.sum()), [float(t) for t in ep.recovery_time[ok]], int(ep.upright[sel].sum()),
+            [float(h) / nominal for h in ep.stance_height[ok]], [e for e, _ in per_level], [s for _, s in per_level]))
+    result = EvalResult(env_cfg.robot, cfg.network.variant, rows, ep.torques,
+                        dataclasses.asdict(env_cfg.success), randomization)
     if out_dir is not None:
         write_result(result, out_dir, dt=env.policy_dt)
     return result
@@ -157,7 +225,7 @@ def write_result(result: EvalResult, out_dir, *, dt: float) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "evaluation.json"]
-    paths[0].write_text(json.dumps(result.to_json(), indent=2))
+    paths[0].write_text(json.dumps(result.to_json(), indent=2, allow_nan=False))
     (out / "evaluation.md").write_text(result.table() + "\n")
     paths.append(out / "evaluation.md")
     if result.torques is not None and len(result.torques):

@@ -15,10 +15,11 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .checkpoint import load_checkpoint
+from .checkpoint import load_checkpoint, save_checkpoint
 from .config import train_cfg_from_dict
 from .kernels.observations import OBS_DIM
 from .networks import ActorCritic
+from .policies import EXPORT_CHECKPOINT, resolve_policy
 from .robots import RobotSpec, get_robot
 from .runner import mass_bounds
 
@@ -46,8 +47,9 @@ class DeployablePolicy(nn.Module):
 
 
 def load_policy(checkpoint, device="cpu") -> tuple[ActorCritic, object]:
-    """(ActorCritic in eval mode, TrainCfg) from a checkpoint, without building an env."""
-    data = load_checkpoint(checkpoint, map_location=device)
+    """(ActorCritic in eval mode, TrainCfg) from a POLICY (``policies.resolve_policy``: a checkpoint, a run
+    folder, an export folder or a shipped policy's name), without building an env."""
+    data = load_checkpoint(resolve_policy(checkpoint), map_location=device)
     cfg = train_cfg_from_dict(data["config"])
     spec = get_robot(cfg.env.robot)
     low, high = mass_bounds(cfg, spec.nominal_masses)
@@ -71,7 +73,8 @@ def deployment_spec(cfg, spec: RobotSpec) -> dict:
         "q_init": list(spec.q_init),
         "q_stand": list(spec.q_stand),
         "action": {
-            "target": "q_target = q_init + action_scale * action",
+            "target": f"q_target = {env.action_reference} + action_scale * action",
+            "reference": env.action_reference,
             "action_scale": env.action_scale,
             "pd": "tau = kp * (q_target - q) - kd * qd, clipped to +-effort_limit, at every sim step",
             "kp": list(spec.kp), "kd": list(spec.kd),
@@ -105,7 +108,8 @@ def deployment_spec(cfg, spec: RobotSpec) -> dict:
 
 
 def export_policy(checkpoint, out_dir, *, onnx: bool = True) -> list[Path]:
-    """Write ``policy.pt`` (TorchScript), ``policy.onnx`` (needs the onnx extra) and ``policy.json``."""
+    """Write ``policy.pt`` (TorchScript), ``policy.onnx`` (needs the onnx extra), ``policy.json`` and the
+    weights-only ``checkpoint.pt`` that makes the folder a POLICY for every command (``policies.py``)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ac, cfg = load_policy(checkpoint)
@@ -126,6 +130,8 @@ def export_policy(checkpoint, out_dir, *, onnx: bool = True) -> list[Path]:
             opset_version=17, dynamo=False,
         )
         paths.append(onnx_path)
+    ckpt_path = save_checkpoint(out / EXPORT_CHECKPOINT, {"config": dataclasses.asdict(cfg), "model": ac.state_dict()})
+    paths.append(ckpt_path)
     spec_path = out / "policy.json"
     doc = deployment_spec(cfg, spec)
     doc["config"] = dataclasses.asdict(cfg)

@@ -62,6 +62,8 @@ class Scene:
     policy_to_dof: np.ndarray
     body_group: np.ndarray  # per local body: 0 trunk, 1 hip, 2 thigh, 3 calf, -1 other
     shape_role: np.ndarray  # per model shape: 0..3 foot, 4 trunk, -1 other/terrain
+    foot_bodies: np.ndarray  # (4,) local body index of each foot (sphere centre at its origin), leg order
+    foot_radius: float  # [m] radius of the foot spheres
     rigid_contact_max: int
 
 
@@ -120,6 +122,9 @@ def build_robot(spec: RobotSpec) -> tuple[newton.ModelBuilder, dict]:
         elif b == base_id:
             role[s] = int(ROLE_TRUNK)
     info["shape_role"] = role
+    info["foot_bodies"] = np.asarray(foot_ids, dtype=np.int32)
+    radii = [float(robot.shape_scale[s][0]) for s in range(robot.shape_count) if 0 <= role[s] < 4]
+    info["foot_radius"] = max(radii) if radii else 0.0
     return robot, info
 
 
@@ -254,4 +259,5 @@ def build_scene(cfg: EnvCfg, spec: RobotSpec, terrain: TerrainGrid, device: str)
         coord_stride=coord_stride, dof_stride=dof_stride,
         policy_to_coord=info["policy_to_coord"], policy_to_dof=info["policy_to_dof"],
         body_group=info["body_group"], shape_role=shape_role, rigid_contact_max=rigid_contact_max,
+        foot_bodies=info["foot_bodies"], foot_radius=info["foot_radius"],
     )

@@ -67,7 +67,7 @@ def main() -> None:
         actions = f"sampled actions (noise correlation {beta})"
     print(f"{args.checkpoint}: {env.cfg.robot}, terrains {', '.join(env.terrain.types)}, {n} worlds, supine starts, "
           f"{actions}; percentiles 10 / 50 / 90 over the worlds still in their first episode")
-    print(f"test: height >= {sc.min_height_fraction} x nominal ({spec.nominal_height:.3f} m), "
+    print(f"test: height above the feet >= {sc.min_height_fraction} x nominal ({spec.nominal_height:.3f} m), "
           f"g_z <= {sc.max_gravity_z}, >= {sc.min_feet_in_contact} feet, trunk free, speed < {sc.max_lin_speed} m/s, "
           f"angular speed < {sc.max_ang_speed} rad/s, for {sc.hold_steps} steps")
     print("| step | worlds | height x nominal | g_z | feet in contact | trunk contact (share) | "
@@ -92,7 +92,7 @@ def main() -> None:
             window_feet.append(feet > 0)
         if (t + 1) % args.every and t != last_step:
             return
-        pose["h"] = info["base_height"].cpu().numpy()[r] / spec.nominal_height
+        pose["h"] = info["stance_height"].cpu().numpy()[r] / spec.nominal_height
         pose["gz"] = info["gravity"][:, 2].cpu().numpy()[r]
         pose["feet"] = feet.sum(axis=1)[r]
         pose["trunk"] = env.trunk_contact.numpy()[r]

@@ -87,7 +87,7 @@ def main() -> None:
                 phase_steps[k] += 1
         any_success |= bool(success.any())
         take = running & ~done & (t >= settle)
-        rows = (info["base_height"].cpu().numpy(), info["gravity"][:, 2].cpu().numpy(),
+        rows = (info["stance_height"].cpu().numpy(), info["gravity"][:, 2].cpu().numpy(),
                 env.foot_contact.numpy().sum(axis=1), env.trunk_contact.numpy(),
                 np.linalg.norm(env.base_lin_vel.numpy(), axis=1), np.linalg.norm(env.base_ang_vel.numpy(), axis=1))
         for k, x in enumerate(rows):

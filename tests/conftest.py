@@ -8,12 +8,14 @@ from afr_newton import quiet_warp
 
 quiet_warp()
 
-from afr_newton.config import EnvCfg, Range, TerrainCfg, randomization_preset  # noqa: E402
+from afr_newton.config import EnvCfg, Range, ResetCfg, TerrainCfg, randomization_preset  # noqa: E402
 
 
 def flat_cfg(num_envs: int, **kw) -> EnvCfg:
+    """Flat ground, the paper's supine starts (training's default starts at any tilt)."""
     cfg = EnvCfg(num_envs=num_envs, device="cpu", use_cuda_graph=False)
     cfg.terrain = TerrainCfg(types=("flat",), num_levels=1)
+    cfg.reset = ResetCfg()
     for k, v in kw.items():
         setattr(cfg, k, v)
     return cfg

@@ -98,7 +98,7 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
                  "--no-progress", "--set", "env.reward_params.epsilon=0.5"]) == 2
     assert "upright_epsilon" in capsys.readouterr().err  # the error lists the fields that exist
     assert main(["evaluate", str(tmp_path / "nope.pt"), "--device", "cpu"]) == 2
-    assert "does not exist" in capsys.readouterr().err
+    assert "not found" in capsys.readouterr().err
 
 
 def test_arguments_are_checked_before_the_run_exists_check(tmp_path, capsys):
@@ -120,7 +120,7 @@ def test_arguments_are_checked_before_the_run_exists_check(tmp_path, capsys):
     # view checks the checkpoint before it says where the viewer is
     assert main(["view", str(tmp_path / "nope.pt"), "--device", "cpu"]) == 2
     captured = capsys.readouterr()
-    assert "does not exist" in captured.err and "viewer on" not in captured.out
+    assert "not found" in captured.err and "viewer on" not in captured.out
 
 
 @pytest.mark.skipif(__import__("warp").is_cuda_available(), reason="needs a machine without CUDA")

@@ -42,7 +42,7 @@ def test_upright_at_rest_frames_and_shapes(stand_env):
     np.testing.assert_allclose(hist.view(5, 5, OBS_DIM).numpy(), np.repeat(obs.numpy()[:, None], 5, axis=1))
     _, _, r, d, info = env.step(env.actions_for_pose(env.spec.q_stand))
     assert r.shape == (5,) and d.shape == (5,) and d.dtype == torch.bool
-    assert info["reward_terms"].shape == (5, len(env.reward_term_names)) == (5, 13) and info["torques"].shape == (5, 12)
+    assert info["reward_terms"].shape == (5, len(env.reward_term_names)) == (5, 14) and info["torques"].shape == (5, 12)
     np.testing.assert_allclose(info["reward_terms"].sum(1).numpy(), r.numpy(), rtol=1e-5, atol=1e-6)
     # standing (once the rear feet, a little shorter in the stand pose, have touched down): all four
     # feet in contact, with upward forces of about the robot's weight in total
@@ -407,7 +407,7 @@ def test_a_new_reward_term_reaches_the_reward_and_the_logs(monkeypatch):
         _, _, reward, done, info = env.step(torch.zeros(3, 12))
         stats.add_step(reward, done, info, upright_gravity_z=-0.9)
         terms = info["reward_terms"]
-        assert terms.shape == (3, 14)
+        assert terms.shape == (3, len(rewards.REWARD_TERMS) + 1)
         torch.testing.assert_close(terms[:, -1], torch.full((3,), 2.0 * env.policy_dt))
         torch.testing.assert_close(terms.sum(1), reward)
     assert done.all()
@@ -425,6 +425,20 @@ def test_state_saved_before_the_diverged_counter_loads(dr_env):
     health = env.check_health(raise_on_overflow=False)
     assert (health["nonfinite_worlds"], health["solver_iteration_limit_world_substeps"]) == (7, 3)
     assert health["diverged_worlds"] == 0
+    env.load_state_dict(saved)
+    env.reset()
+
+
+def test_state_saved_before_the_stand_still_term_loads(dr_env):
+    """Checkpoints from before the stand_still term hold 13 episode-sum columns: they load, keep them, and the
+    new column starts at 0."""
+    env = dr_env
+    saved = env.state_dict()
+    sums = torch.arange(env.num_envs * 13, dtype=torch.float32).reshape(env.num_envs, 13)
+    env.load_state_dict(dict(saved, **{"env/episode_sums": sums, "env/final_sums": sums}))
+    got = torch.from_numpy(env.episode_sums.numpy().copy())
+    torch.testing.assert_close(got[:, :13], sums)
+    assert (got[:, 13:] == 0).all() and got.shape[1] == len(env.reward_table)
     env.load_state_dict(saved)
     env.reset()
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from afr_newton.config import RewardWeights
+from afr_newton.config import REWARD_FORMS, RewardParams, RewardWeights
 from afr_newton.kernels import actuation, height_map, observations, rewards, state, terminations
 from afr_newton.kernels.state import RobotConsts, StepState, make_struct, struct_numpy
 
@@ -39,7 +39,8 @@ def robot_consts(**given):
 def step_state(n, **given):
     """StepState for n worlds and 12 joints: the given fields, zeros for the others."""
     shapes = {"gravity_b": (n, 3), "base_lin_vel": (n, 3), "base_ang_vel": (n, 3), "base_height": (n,),
-              "trunk_contact": (n,), "foot_contact": (n, 4)}
+              "trunk_contact": (n,), "foot_contact": (n, 4), "stance_height": (n,), "support_height": (n,),
+              "plane_cos": (n,)}
     fields = {name: np.zeros(shapes.get(name, (n, 12)), np.float32) for name in StepState.vars}
     fields["nonfinite"] = np.zeros(n, np.int32)
     fields.update(given)
@@ -81,6 +82,9 @@ def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS):
         "actions": RNG.normal(size=(n, 12)).astype(np.float32),
         "actions_prev": RNG.normal(size=(n, 12)).astype(np.float32),
         "actions_prev2": RNG.normal(size=(n, 12)).astype(np.float32),
+        "support_height": RNG.uniform(-0.2, 0.4, n).astype(np.float32),
+        "base_lin_vel": RNG.normal(scale=0.3, size=(n, 3)).astype(np.float32),
+        "base_ang_vel": RNG.normal(scale=0.5, size=(n, 3)).astype(np.float32),
     }
     c = {
         "q_stand": RNG.uniform(-1, 1, 12).astype(np.float32),
@@ -91,11 +95,14 @@ def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS):
     d["q"][:, :3] = c["q_stand"][:3] + 0.1 * RNG.normal(size=(n, 3))  # posture term away from 0
     calm = slice(0, n // 6)  # upright, still robots near the stand pose: a positive total reward
     d["q"][calm] = c["q_stand"] + 0.05 * RNG.normal(size=(n // 6, 12))
-    for k in ("qd", "qd_prev", "torques", "actions", "actions_prev", "actions_prev2"):
+    for k in ("qd", "qd_prev", "torques", "actions", "actions_prev", "actions_prev2", "base_lin_vel", "base_ang_vel"):
         d[k][calm] *= 0.01
+    d["foot_contact"][calm] = 1.0
+    d["trunk_contact"][calm] = 0.0
     p = struct_of(rewards.RewardCoeffs, weights=rewards.term_weights(table, RewardWeights()), upright_epsilon=0.1,
                   target_height_sigma=1.0, target_posture_sigma=posture_sigma, joint_velocity_soft_fraction=0.8,
-                  joint_velocity_excess_clip=1.0, dt=0.02, scale=0.02, only_positive=only_positive)
+                  joint_velocity_excess_clip=1.0, dt=0.02, scale=0.02, only_positive=only_positive,
+                  still_lin_speed=0.3, still_ang_speed=0.5)
     return step_state(n, **d), robot_consts(**c, nominal_height=0.32), p
 
 
@@ -109,14 +116,19 @@ def run_rewards(table, s, c, p, valid):
     return terms.numpy(), reward.numpy(), sums.numpy()
 
 
-@pytest.mark.parametrize(("only_positive", "posture_sigma"), [(0, 1.0), (1, 2.0)])
-def test_reward_terms_match_numpy(only_positive, posture_sigma):
+DEFAULT_TABLE = rewards.table_for(RewardParams())  # the default readings
+
+
+@pytest.mark.parametrize(("only_positive", "posture_sigma", "table"),
+                         [(0, 1.0, rewards.TERMS), (1, 2.0, rewards.TERMS), (0, 2.0, DEFAULT_TABLE)],
+                         ids=["literal", "literal-clipped", "defaults"])
+def test_reward_terms_match_numpy(only_positive, posture_sigma, table):
     n = 257
-    s, c, p = reward_inputs(n, posture_sigma, only_positive)
+    s, c, p = reward_inputs(n, posture_sigma, only_positive, table=table)
     valid = np.ones(n, dtype=np.int32)
     valid[5] = 0
-    got, reward, sums = run_rewards(rewards.TERMS, s, c, p, valid)
-    ref = rewards.reference_rewards(rewards.TERMS, struct_numpy(s), struct_numpy(c), struct_numpy(p))
+    got, reward, sums = run_rewards(table, s, c, p, valid)
+    ref = rewards.reference_rewards(table, struct_numpy(s), struct_numpy(c), struct_numpy(p))
     ref[5] = 0.0
     np.testing.assert_allclose(got, ref, rtol=2e-4, atol=1e-6)
     total = np.maximum(ref.sum(1), 0.0) if only_positive else ref.sum(1)
@@ -124,19 +136,37 @@ def test_reward_terms_match_numpy(only_positive, posture_sigma):
     np.testing.assert_allclose(sums, ref, rtol=2e-4, atol=1e-6)  # the terms stay unclipped
     assert (ref.sum(1) < 0).sum() >= n // 4 and (ref.sum(1) > 0).sum() >= n // 10  # both signs occur
     # the gated posture term is really gated and really paid
-    posture = rewards.REWARD_TERMS.index("target_posture")
-    assert (got[:, posture] > 0).sum() >= n // 4 and (got[:, posture] == 0).sum() >= n // 3
+    for name in ("target_posture", "stand_still"):
+        k = rewards.REWARD_TERMS.index(name)
+        assert (got[:, k] > 0).sum() >= n // 10 and (got[:, k] == 0).sum() >= n // 3, name
+
+
+def test_each_reading_is_a_term_of_the_same_name_and_config_names_them():
+    """Every RewardParams *_form field names a term of READINGS, every reading of a term carries the term's
+    name and penalty group, "literal" is Table I's entry, and table_for swaps only what the params choose."""
+    assert {f"{k}_form" for k in rewards.READINGS} == set(REWARD_FORMS)
+    for term, forms in rewards.READINGS.items():
+        assert set(forms) == set(REWARD_FORMS[f"{term}_form"]) and "literal" in forms
+        base = next(t for t in rewards.TERMS if t.name == term)
+        assert all(r.name == term and r.penalty == base.penalty for r in forms.values())
+        if term != "angular_velocity_limit":  # Table I prints max(|qd| - 0.8, 0); TERMS keeps the soft-limit reading
+            assert forms["literal"] is base
+    literal = RewardParams(**{k: "literal" for k in REWARD_FORMS})
+    assert [t.name for t in rewards.table_for(literal)] == list(rewards.REWARD_TERMS)
+    assert rewards.table_for(RewardParams()) != rewards.table_for(literal)
 
 
 def test_reward_weights_are_the_table_names_in_order():
-    """RewardWeights holds the weight of every Table I term, by the table's names and in its order; each term
-    is a @wp.func with a one-line docstring."""
+    """RewardWeights holds the weight of every Table I term (and our stand_still), by the table's names and in
+    its order; each term and reading is a @wp.func with a one-line docstring."""
     assert tuple(f.name for f in dataclasses.fields(RewardWeights)) == rewards.REWARD_TERMS
-    assert len(rewards.REWARD_TERMS) == 13 and all(t.weight is None for t in rewards.TERMS)
+    assert len(rewards.REWARD_TERMS) == 14 and all(t.weight is None for t in rewards.TERMS)
+    assert rewards.REWARD_TERMS[-1] == "stand_still"  # ours, after Table I's 13
     assert rewards.PENALTY_CURRICULUM_TERMS == (  # Table I's Motor Control and Motion Smoothness terms
         "action", "joint_torques", "joint_acceleration", "joint_velocity", "angular_velocity_limit", "action_smoothing")
-    for t in rewards.TERMS:
-        assert isinstance(t.func, wp.Function) and t.func.func.__doc__ and "\n" not in t.func.func.__doc__, t.name
+    for t in (*rewards.TERMS, *(r for forms in rewards.READINGS.values() for r in forms.values())):
+        doc = t.func.func.__doc__
+        assert isinstance(t.func, wp.Function) and doc and doc.count("\n") <= 1, t.name
 
 
 @wp.func
@@ -250,7 +280,8 @@ def test_pd_control_matches_numpy_and_clips():
     jf = wp.zeros(n * ds, dtype=float, device=DEV)
     tq = wp.zeros((n, nj), dtype=float, device=DEV)
     joints = struct_of(state.JointMap, policy_to_coord=p2c, policy_to_dof=p2d, coord_stride=cs, dof_stride=ds)
-    robot = robot_consts(q_init=q0, kp=kp, kd=kd, effort_limit=eff)
+    q_init = RNG.normal(size=nj).astype(np.float32)  # not the action's offset here
+    robot = robot_consts(q_init=q_init, action_offset=q0, kp=kp, kd=kd, effort_limit=eff)
     wp.launch(actuation.pd_control_kernel, dim=(n, nj),
               inputs=[wpa(joint_q), wpa(joint_qd), joints, robot, wpa(act), 0.5, wpa(gains), jf, tq], device=DEV)
     qv = joint_q.reshape(n, cs)[:, p2c]
@@ -358,7 +389,7 @@ def run_termination(stable_seq, hold=5, length=20, start=0, conditions=terminati
         # 1: stable; 0: supine; 2: level, tall and still but one foot off the ground
         g = [0.0, 0.0, -1.0] if k else [0.0, 0.0, 1.0]
         feet = [[1.0, 1.0, 0.0, 1.0]] if k == 2 else [[1.0, 1.0, 1.0, 1.0]]
-        s = step_state(1, gravity_b=[g], base_height=[0.33], foot_contact=feet)
+        s = step_state(1, gravity_b=[g], stance_height=[0.33], foot_contact=feet, plane_cos=[-1.0])
         terminations.launch_termination(conditions, s, p, first, step, count, stand_start, success, time_out, done, rt,
                                         device=DEV)
         out.append((int(success.numpy()[0]), int(time_out.numpy()[0]), float(rt.numpy()[0])))
@@ -394,9 +425,9 @@ def standing_inputs(n):
     g = RNG.normal(size=(n, 3)).astype(np.float32)
     g[RNG.random(n) > 0.5] = [0.0, 0.0, -1.0]  # half of them level
     g += RNG.normal(scale=0.05, size=(n, 3)).astype(np.float32)
-    s = step_state(n, gravity_b=g, base_height=RNG.uniform(0.0, 0.4, n), trunk_contact=(RNG.random(n) > 0.7) * 1.0,
+    s = step_state(n, gravity_b=g, stance_height=RNG.uniform(0.0, 0.4, n), trunk_contact=(RNG.random(n) > 0.7) * 1.0,
                    foot_contact=(RNG.random((n, 4)) > 0.15) * 1.0, base_lin_vel=RNG.normal(scale=0.25, size=(n, 3)),
-                   base_ang_vel=RNG.normal(scale=0.4, size=(n, 3)))
+                   base_ang_vel=RNG.normal(scale=0.4, size=(n, 3)), plane_cos=RNG.uniform(0.8, 1.0, n))
     p = make_struct(terminations.TerminationParams, max_gravity_z=-0.95, min_height=0.16, min_feet=4,
                     max_lin_speed=0.3, max_ang_speed=0.5, hold_steps=1, episode_length=20, policy_dt=0.02)
     return s, p
@@ -405,7 +436,7 @@ def standing_inputs(n):
 def test_stable_standing_conditions_match_numpy():
     """Each condition of the table against its NumPy reference, and stable standing (a one-step hold) is
     their conjunction."""
-    n = 500
+    n = 1000
     s, p = standing_inputs(n)
     conds = terminations.CONDITIONS
     met = wp.zeros((n, len(conds)), dtype=int, device=DEV)
@@ -542,14 +573,14 @@ def test_curriculum_kernel_matches_the_reference_rule():
 
 
 def test_promotion_kernel_matches_a_numpy_reference():
-    """Curriculum promotion: success always; with promote_standing also a time-out that ended level, tall
-    enough and with the trunk free (feet and velocities not asked); never a time-out lying or low."""
-    n = 500
+    """Curriculum promotion: success always; with promote_standing also a time-out whose last step met the
+    success rule; never a time-out lying or low."""
+    n = 5000
     success = (RNG.random(n) > 0.8).astype(np.int32)
     time_out = ((RNG.random(n) > 0.4) & (success == 0)).astype(np.int32)
     s, p = standing_inputs(n)
     at_end = [c for c in terminations.CONDITIONS if c.at_time_out]
-    assert [c.name for c in at_end] == ["level", "tall_enough", "trunk_free"]
+    assert [c.name for c in at_end] == [c.name for c in terminations.CONDITIONS]
     standing = terminations.reference_conditions(at_end, struct_numpy(s), struct_numpy(p)).all(1)
     for promote_standing in (False, True):
         out = wp.zeros(n, dtype=int, device=DEV)

@@ -4,7 +4,7 @@ no fall-through and no contact overflow; and the terrain-relative height the rew
 import numpy as np
 import torch
 
-from afr_newton.config import TERRAIN_TYPES, EnvCfg, TerrainCfg
+from afr_newton.config import TERRAIN_TYPES, EnvCfg, ResetCfg, TerrainCfg
 from afr_newton.env import FallRecoveryEnv
 from afr_newton.scene import TERRAIN_FRICTION
 from afr_newton.terrain import quat_to_matrix
@@ -35,7 +35,7 @@ def deepest_penetration(env) -> float:
 
 
 def test_no_fall_through_on_any_terrain_at_top_difficulty():
-    cfg = EnvCfg(num_envs=2 * len(TERRAIN_TYPES), device="cpu", seed=3)
+    cfg = EnvCfg(num_envs=2 * len(TERRAIN_TYPES), device="cpu", seed=3, reset=ResetCfg())  # the paper's supine starts
     cfg.terrain = TerrainCfg(types=("all",), num_levels=2, curriculum=False)
     env = FallRecoveryEnv(cfg)
     env.levels.fill_(1)  # the hardest row for every world
@@ -83,7 +83,7 @@ def test_per_world_collision_zones_give_the_same_physics_as_global_terrain_shape
     ways), and the robot never reaches beyond the bound the slots are chosen with."""
     runs = {}
     for mode in ("global", "per_world"):
-        cfg = EnvCfg(num_envs=2 * len(TERRAIN_TYPES), device="cpu", seed=5)
+        cfg = EnvCfg(num_envs=2 * len(TERRAIN_TYPES), device="cpu", seed=5, reset=ResetCfg())
         cfg.terrain = TerrainCfg(types=("all",), num_levels=2, curriculum=False, collision=mode)
         env = FallRecoveryEnv(cfg)
         g = torch.Generator().manual_seed(1)
@@ -120,3 +120,32 @@ def test_per_world_collision_zones_give_the_same_physics_as_global_terrain_shape
     slots = slots.reshape(ep.num_envs, sc.shapes_per_world, 7)[3, sc.robot_shapes:]
     np.testing.assert_allclose(slots[: len(listed), :3], ep.terrain.boxes.centers[listed], atol=1e-5)
     assert np.all(slots[len(listed):, 2] < -5.0)  # the rest parked below the ground
+
+
+def test_supine_starts_on_stones_clear_the_stone_edges():
+    """The spawn drop looks under each shape's whole footprint: a robot over a stone's edge is lifted clear
+    of it instead of being dropped into it (it would leave the start spinning at tens of rad/s)."""
+    cfg = EnvCfg(num_envs=32, device="cpu", seed=0, reset=ResetCfg())
+    cfg.terrain = TerrainCfg(types=("sparse_stones", "dense_stones"), num_levels=2, curriculum=False)
+    env = FallRecoveryEnv(cfg)
+    env.levels.fill_(1)  # the hardest row
+    env.reset()
+    fastest = np.zeros(env.num_envs)
+    for _ in range(3):
+        env.step(torch.zeros(env.num_envs, 12))
+        fastest = np.maximum(fastest, np.linalg.norm(env.base_ang_vel.numpy(), axis=1))
+    fast = np.flatnonzero(fastest >= 10.0)
+    assert fastest.max() < 10.0, f"worlds {fast} left their start at {fastest.max():.0f} rad/s"
+
+
+def test_base_height_under_an_air_beam_is_above_the_ground_not_the_beam():
+    cfg = EnvCfg(num_envs=4, device="cpu", spawn_upright=True)
+    cfg.terrain = TerrainCfg(types=("air_beams",), num_levels=2, curriculum=False)
+    env = FallRecoveryEnv(cfg)
+    boxes = env.terrain.boxes
+    high = np.flatnonzero(boxes.centers[:, 2] - boxes.half_extents[:, 2] > 0.35)  # beams a trunk fits under
+    assert len(high) > 0
+    c = boxes.centers[high[0]]
+    env.set_pose([0], base_pos=[[c[0], c[1], 0.3]], base_quat=[[0, 0, 0, 1]], joint_pos=[env.spec.q_stand])
+    below = float(env.terrain.surface_height(np.array([[c[0], c[1]]]), z_top=0.3)[0])  # the ground under the beam
+    assert abs(float(env.info["base_height"][0]) - (0.3 - below)) < 0.02

@@ -341,10 +341,12 @@ def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
     ckpt = runner.save(tmp_path / "model_1.pt")
     paths = export_policy(ckpt, tmp_path / "export")
     names = sorted(p.name for p in paths)
-    assert names == ["policy.json", "policy.onnx", "policy.pt"]
+    assert names == ["checkpoint.pt", "policy.json", "policy.onnx", "policy.pt"]
     ac, _ = load_policy(ckpt)
     x = torch.randn(16, 5 * 42) * 2
     ref = ac.act_inference(x).detach()
+    from_folder, _ = load_policy(tmp_path / "export")  # the export folder is a POLICY: its weights-only checkpoint
+    torch.testing.assert_close(from_folder.act_inference(x).detach(), ref)
     ts_actions, ts_masses = torch.jit.load(str(tmp_path / "export" / "policy.pt"))(x)
     torch.testing.assert_close(ts_actions, ref, rtol=1e-5, atol=1e-5)
     onnx_out = ort.InferenceSession(str(tmp_path / "export" / "policy.onnx")).run(None, {"obs_history": x.numpy()})
@@ -353,6 +355,7 @@ def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
         torch.testing.assert_close(ts_masses, ac.estimate_masses(x).detach(), rtol=1e-5, atol=1e-5)
     spec = json.loads((tmp_path / "export" / "policy.json").read_text())
     assert spec["joint_names"][0] == "FR_hip_joint" and len(spec["joint_names"]) == 12
+    assert spec["action"]["reference"] == cfg.env.action_reference == "q_init"
     assert (spec["action"]["action_scale"] == cfg.env.action_scale == 1.0
             and spec["timing"]["control_dt"] == pytest.approx(0.02))
     assert sum(part["size"] for part in spec["observation"]["layout"]) == 42

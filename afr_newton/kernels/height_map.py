@@ -70,8 +70,9 @@ def terrain_height_kernel(
     base_height: wp.array[float],
     terrain_z: wp.array[float],
 ):
-    """Base height above the terrain surface directly below it [m] (terrain-relative, for the target
-    height reward and the success test)."""
+    """Base height above the first terrain surface below the base [m] (the literal target-height reward).
+    The ray starts ``ray_height`` [m] above the base: 0, so that a beam over the robot is not taken for
+    the ground."""
     w = wp.tid()
     p = base_pos[w]
     z_top = p[2] + ray_height

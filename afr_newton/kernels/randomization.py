@@ -100,8 +100,7 @@ def sample_randomization_kernel(
         gain_factors[w, 3 * leg + 0] = lerp_range(wp.randf(rng), ranges.kp_factor)
         gain_factors[w, 3 * leg + 1] = lerp_range(wp.randf(rng), ranges.kd_factor)
         gain_factors[w, 3 * leg + 2] = lerp_range(wp.randf(rng), ranges.motor_strength)
-    com = wp.vec3(lerp_range(wp.randf(rng), ranges.com_shift), lerp_range(wp.randf(rng), ranges.com_shift),
-                  lerp_range(wp.randf(rng), ranges.com_shift))
+    com = wp.vec3(lerp_range(wp.randf(rng), ranges.com_shift), lerp_range(wp.randf(rng), ranges.com_shift), lerp_range(wp.randf(rng), ranges.com_shift))
     mu = lerp_range(wp.randf(rng), ranges.friction)
     if rigid != 0:
         com_offset[w] = com

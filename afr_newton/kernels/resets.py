@@ -138,6 +138,20 @@ def shape_bottom_z(geo: int, scale: wp.vec3, xf: wp.transform, radius: float) ->
     return c[2] - radius
 
 
+@wp.func
+def shape_half_extents(geo: int, scale: wp.vec3, radius: float) -> wp.vec3:
+    """Half extents [m] of a collision primitive's bounding box in its own frame (z: a capsule's axis)."""
+    if geo == GEO_SPHERE:
+        return wp.vec3(scale[0])
+    if geo == GEO_CAPSULE:
+        return wp.vec3(scale[0], scale[0], scale[1] + scale[0])
+    if geo == GEO_CYLINDER:
+        return wp.vec3(scale[0], scale[0], scale[1])
+    if geo == GEO_BOX:
+        return scale
+    return wp.vec3(radius)
+
+
 @wp.kernel
 def clearance_kernel(
     mask: wp.array[int],
@@ -154,7 +168,8 @@ def clearance_kernel(
     # outputs
     clearance: wp.array[float],
 ):
-    """Smallest gap [m] between any robot collision shape and the terrain surface below its centre.
+    """Smallest gap [m] between any robot collision shape and the highest terrain surface below its
+    footprint (27 points of its local bounding box, so a shape over a stone's edge sees the stone).
     ``clearance`` must be set to a large value first. dim = (worlds, shapes per world)."""
     w, s = wp.tid()
     if mask[w] == 0:
@@ -164,7 +179,12 @@ def clearance_kernel(
     xf = body_q[b] * shape_transform[i]
     c = wp.transform_get_translation(xf)
     bottom = shape_bottom_z(shape_type[i], shape_scale[i], xf, shape_radius[i])
-    terrain = surface_z(mesh, has_mesh, c[0], c[1], c[2] + 0.5, 20.0)
+    half = shape_half_extents(shape_type[i], shape_scale[i], shape_radius[i])
+    terrain = float(-1.0e6)
+    for k in range(27):  # the corners, edge and face centres and centre of the shape's local bounding box
+        corner = wp.vec3(float(k % 3 - 1), float((k // 3) % 3 - 1), float(k // 9 - 1))
+        p = wp.transform_point(xf, wp.cw_mul(half, corner))
+        terrain = wp.max(terrain, surface_z(mesh, has_mesh, p[0], p[1], c[2] + 0.5, 20.0))
     wp.atomic_min(clearance, w, bottom - terrain)
 
 

@@ -44,6 +44,8 @@ class RewardCoeffs:
     dt: float  # policy step, for the joint acceleration [s]
     scale: float  # multiplies every weighted term (dt, or 1)
     only_positive: int  # != 0: the total is clipped at zero
+    still_lin_speed: float  # stand_still's speed scale [m/s] (SuccessCfg.max_lin_speed)
+    still_ang_speed: float  # stand_still's angular speed scale [rad/s] (SuccessCfg.max_ang_speed)
 
 
 @wp.func
@@ -89,14 +91,21 @@ def feet_on_ground(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> flo
 
 
 @wp.func
-def target_posture(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
-    """exp(-||q - q_stand||^2 / sigma^2) while |g_z + 1| < eps, else 0."""
-    if not upright_gate(s.gravity_b[w], p.upright_epsilon):
-        return 0.0
+def posture_error_sq(s: StepState, c: RobotConsts, w: int) -> float:
+    """||q - q_stand||^2 [rad^2]."""
     sq = float(0.0)
     for j in range(s.q.shape[1]):
         dq = s.q[w, j] - c.q_stand[j]
         sq += dq * dq
+    return sq
+
+
+@wp.func
+def target_posture(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
+    """exp(-||q - q_stand||^2 / sigma^2) while |g_z + 1| < eps, else 0."""
+    if not upright_gate(s.gravity_b[w], p.upright_epsilon):
+        return 0.0
+    sq = posture_error_sq(s, c, w)
     return wp.exp(-sq / (p.target_posture_sigma * p.target_posture_sigma))
 
 
@@ -146,7 +155,7 @@ def position_limits(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> fl
 
 @wp.func
 def angular_velocity_limit(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
-    """sum_j clip(|qd_j| - fraction qd_max_j, 0, clip) [rad/s]."""
+    """sum_j clip(|qd_j| - fraction qd_max_j, 0, clip) [rad/s] (the "soft_limit" reading)."""
     excess = float(0.0)
     for j in range(s.qd.shape[1]):
         over = wp.abs(s.qd[w, j]) - p.joint_velocity_soft_fraction * c.qd_max[j]
@@ -164,6 +173,52 @@ def action_smoothing(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> f
         d2 = a - 2.0 * s.actions_prev[w, j] + s.actions_prev2[w, j]
         smooth += d1 * d1 + d2 * d2
     return smooth
+
+
+@wp.func
+def base_tilt(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
+    """1 + g_z |g_z|: g_xy^2 while right side up, 2 - g_xy^2 upside down, so it falls over the whole roll."""
+    gz = s.gravity_b[w][2]
+    return 1.0 + gz * wp.abs(gz)
+
+
+@wp.func
+def height_ramp(h: float, h_target: float) -> float:
+    """clip(h / h_target, 0, 1): rises linearly up to the desired height, flat above it."""
+    return wp.clamp(h / h_target, 0.0, 1.0)
+
+
+@wp.func
+def target_height_ramp(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
+    """clip(h / h_target, 0, 1), h the base above the mean of the feet along the trunk's up axis [m]."""
+    return height_ramp(s.support_height[w], c.nominal_height)
+
+
+@wp.func
+def target_posture_norm(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
+    """exp(-||q - q_stand|| / sigma) while |g_z + 1| < eps, else 0."""
+    if not upright_gate(s.gravity_b[w], p.upright_epsilon):
+        return 0.0
+    return wp.exp(-wp.sqrt(posture_error_sq(s, c, w)) / p.target_posture_sigma)
+
+
+@wp.func
+def angular_velocity_limit_norm(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
+    """max(||qd|| - 0.8, 0) [rad/s], Table I as printed."""
+    return wp.max(wp.sqrt(row_sum_sq(s.qd, w)) - 0.8, 0.0)
+
+
+@wp.func
+def stand_still(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
+    """clip(h / h_target, 0, 1) exp(-(|v| / v_s)^2 - (|omega| / w_s)^2) while upright, on four feet and with the
+    trunk free, else 0: the stillness the success rule asks for, paid more the taller the stance."""
+    if not upright_gate(s.gravity_b[w], p.upright_epsilon):
+        return 0.0
+    if feet_in_contact(s.foot_contact, w) < 4.0 or s.trunk_contact[w] >= 0.5:
+        return 0.0
+    a = wp.length(s.base_lin_vel[w]) / p.still_lin_speed
+    b = wp.length(s.base_ang_vel[w]) / p.still_ang_speed
+    return height_ramp(s.support_height[w], c.nominal_height) * wp.exp(-a * a - b * b)
 
 
 # NumPy references, one per term: (s, c, p) are the structs' fields as arrays (state.struct_numpy), -> (N,).
@@ -188,6 +243,22 @@ def _angular_velocity_limit_np(s, c, p):
 def _action_smoothing_np(s, c, p):
     a, a1, a2 = s.actions, s.actions_prev, s.actions_prev2
     return ((a - a1) ** 2).sum(1) + ((a - 2 * a1 + a2) ** 2).sum(1)
+
+
+def _target_posture_norm_np(s, c, p):
+    norm = np.sqrt(((s.q - c.q_stand) ** 2).sum(1))
+    return np.where(_gate_np(s, p), np.exp(-norm / p.target_posture_sigma), 0.0)
+
+
+def _height_ramp_np(s, c):
+    return np.clip(s.support_height / c.nominal_height, 0.0, 1.0)
+
+
+def _stand_still_np(s, c, p):
+    ok = _gate_np(s, p) & (s.foot_contact.sum(1) >= 4) & (s.trunk_contact < 0.5)
+    a = np.linalg.norm(s.base_lin_vel, axis=1) / p.still_lin_speed
+    b = np.linalg.norm(s.base_ang_vel, axis=1) / p.still_ang_speed
+    return np.where(ok, _height_ramp_np(s, c) * np.exp(-a * a - b * b), 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -220,7 +291,28 @@ TERMS: tuple[RewardTerm, ...] = (
                lambda s, c, p: ((s.q < c.soft_lower) | (s.q > c.soft_upper)).sum(1)),
     RewardTerm("angular_velocity_limit", angular_velocity_limit, _angular_velocity_limit_np, penalty=True),
     RewardTerm("action_smoothing", action_smoothing, _action_smoothing_np, penalty=True),
+    RewardTerm("stand_still", stand_still, _stand_still_np),  # ours, an addition to Table I
 )
+
+#: The readings of a term, chosen by ``RewardParams.<term>_form`` (config.REWARD_FORMS): "literal" is the
+#: formula as Table I prints it (its entry in ``TERMS``); the others are ours.
+READINGS: dict[str, dict[str, RewardTerm]] = {
+    "base_orientation": {"literal": TERMS[0], "tilt": RewardTerm(
+        "base_orientation", base_tilt, lambda s, c, p: 1.0 + s.gravity_b[:, 2] * np.abs(s.gravity_b[:, 2]))},
+    "target_height": {"literal": TERMS[2], "ramp": RewardTerm(
+        "target_height", target_height_ramp, lambda s, c, p: _height_ramp_np(s, c))},
+    "target_posture": {"literal": TERMS[4], "norm": RewardTerm(
+        "target_posture", target_posture_norm, _target_posture_norm_np)},
+    "angular_velocity_limit": {
+        "literal": RewardTerm("angular_velocity_limit", angular_velocity_limit_norm,
+                              lambda s, c, p: np.maximum(np.sqrt((s.qd**2).sum(1)) - 0.8, 0.0), penalty=True),
+        "soft_limit": TERMS[11]},
+}
+
+
+def table_for(params) -> tuple[RewardTerm, ...]:
+    """``TERMS`` with each term in ``READINGS`` replaced by the reading ``params`` (a config.RewardParams) names."""
+    return tuple(READINGS[t.name][getattr(params, f"{t.name}_form")] if t.name in READINGS else t for t in TERMS)
 
 REWARD_TERMS: tuple[str, ...] = tuple(t.name for t in TERMS)
 PENALTY_CURRICULUM_TERMS: tuple[str, ...] = tuple(t.name for t in TERMS if t.penalty)

@@ -32,13 +32,17 @@ class StepState:
     foot_contact: wp.array2d[float]  # 1.0 per foot in contact, legs in RobotSpec order
     trunk_contact: wp.array[float]  # 1.0 where the trunk touches the terrain
     nonfinite: wp.array[int]  # 0, NONFINITE or DIVERGED
+    stance_height: wp.array[float]  # base height above the mean height of the four feet [m] (stance_kernel)
+    support_height: wp.array[float]  # the same along the trunk's up axis [m]
+    plane_cos: wp.array[float]  # cos(trunk up axis, normal of the plane through the feet)
 
 
 @wp.struct
 class RobotConsts:
     """Per-joint constants of the robot (its RobotSpec), policy joint order."""
 
-    q_init: wp.array[float]  # default pose, the action offset [rad]
+    q_init: wp.array[float]  # folded start pose, the observation's joint offset [rad]
+    action_offset: wp.array[float]  # q_ref of q* = q_ref + s a: q_init or q_stand (EnvCfg.action_reference) [rad]
     q_stand: wp.array[float]  # standing pose [rad]
     q_lower: wp.array[float]  # URDF position limits [rad]
     q_upper: wp.array[float]
@@ -149,3 +153,44 @@ def gather_robot_state_kernel(
     for j in range(q.shape[1]):
         q[w, j] = joint_q[c0 + joints.policy_to_coord[j]]
         qd[w, j] = joint_qd[d0 + joints.policy_to_dof[j]]
+
+@wp.kernel
+def stance_kernel(
+    body_q: wp.array[wp.transform],
+    bodies_per_world: int,
+    foot_bodies: wp.array[int],
+    foot_radius: float,
+    base_pos: wp.array[wp.vec3],
+    base_quat: wp.array[wp.quat],
+    nonfinite: wp.array[int],
+    # outputs
+    foot_pos: wp.array2d[wp.vec3],
+    stance_height: wp.array[float],
+    support_height: wp.array[float],
+    plane_cos: wp.array[float],
+):
+    """Per world: the foot sphere centres [m] (world frame, leg order), the stance height [m] (base
+    height above the mean of the four feet's lowest points), the support height [m] (the same along the
+    trunk's up axis: how far the legs hold the trunk up; negative for a robot on its back with its feet
+    on the ground), and the cosine between the trunk's up axis and the normal of the plane through the
+    feet (cross product of the diagonals FR-RL and FL-RR; it is the terrain's plane where all four feet are
+    loaded)."""
+    w = wp.tid()
+    if nonfinite[w] != 0:
+        for f in range(4):
+            foot_pos[w, f] = wp.vec3(0.0)
+        stance_height[w] = 0.0
+        support_height[w] = 0.0
+        plane_cos[w] = -1.0
+        return
+    mean = wp.vec3(0.0)
+    for f in range(4):
+        p = wp.transform_get_translation(body_q[w * bodies_per_world + foot_bodies[f]])
+        foot_pos[w, f] = p
+        mean += 0.25 * p
+    up = wp.quat_rotate(base_quat[w], wp.vec3(0.0, 0.0, 1.0))
+    stance_height[w] = base_pos[w][2] - mean[2] + foot_radius
+    support_height[w] = wp.dot(base_pos[w] - mean, up) + foot_radius
+    normal = wp.cross(foot_pos[w, 0] - foot_pos[w, 3], foot_pos[w, 1] - foot_pos[w, 2])
+    length = wp.length(normal)
+    plane_cos[w] = wp.where(length > 1.0e-6, wp.dot(up, normal) / length, -1.0)

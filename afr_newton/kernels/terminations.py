@@ -27,7 +27,7 @@ class TerminationParams:
     """What ends an episode: the stable-standing thresholds (config.SuccessCfg), hold, length and step."""
 
     max_gravity_z: float  # level: g_z at most this
-    min_height: float  # tall enough: base height above the terrain at least this [m]
+    min_height: float  # tall enough: base height above the mean height of the feet at least this [m]
     min_feet: int  # feet in contact, at least
     max_lin_speed: float  # [m/s]
     max_ang_speed: float  # [rad/s]
@@ -38,14 +38,17 @@ class TerminationParams:
 
 @wp.func
 def level(s: StepState, p: TerminationParams, w: int) -> bool:
-    """g_z <= max_gravity_z: the base is level and right side up."""
-    return s.gravity_b[w][2] <= p.max_gravity_z
+    """The trunk within the tilt limit of level: to gravity (g_z <= max_gravity_z), or, where all four feet
+    are loaded, to the plane through the feet (its normal within the same angle of the trunk's up axis)."""
+    if s.gravity_b[w][2] <= p.max_gravity_z:
+        return True
+    return feet_in_contact(s.foot_contact, w) >= 4.0 and s.plane_cos[w] >= -p.max_gravity_z
 
 
 @wp.func
 def tall_enough(s: StepState, p: TerminationParams, w: int) -> bool:
-    """The base stands at least min_height above the terrain below it."""
-    return s.base_height[w] >= p.min_height
+    """The base stands at least min_height above the mean height of its four feet."""
+    return s.stance_height[w] >= p.min_height
 
 
 @wp.func
@@ -79,19 +82,20 @@ class Condition:
     name: str
     func: wp.Function  # (s: StepState, p: TerminationParams, w: int) -> bool
     reference: Callable[[SimpleNamespace, SimpleNamespace], np.ndarray]  # the same in NumPy, (N,) bool
-    at_time_out: bool  # also asked of a time-out for the "standing" promotion (a pose, not contacts or speeds)
+    at_time_out: bool  # also asked of the last step of a time-out for the "standing" promotion
 
 
 #: Stable standing (config.SuccessCfg): all of these.
 CONDITIONS: tuple[Condition, ...] = (
-    Condition("level", level, lambda s, p: s.gravity_b[:, 2] <= p.max_gravity_z, True),
-    Condition("tall_enough", tall_enough, lambda s, p: s.base_height >= p.min_height, True),
+    Condition("level", level, lambda s, p: (s.gravity_b[:, 2] <= p.max_gravity_z)
+              | ((s.foot_contact.sum(1) >= 4) & (s.plane_cos >= -p.max_gravity_z)), True),
+    Condition("tall_enough", tall_enough, lambda s, p: s.stance_height >= p.min_height, True),
     Condition("trunk_free", trunk_free, lambda s, p: s.trunk_contact < 0.5, True),
-    Condition("feet_loaded", feet_loaded, lambda s, p: s.foot_contact.sum(1) >= p.min_feet, False),
+    Condition("feet_loaded", feet_loaded, lambda s, p: s.foot_contact.sum(1) >= p.min_feet, True),
     Condition("still_linear", still_linear, lambda s, p: np.linalg.norm(s.base_lin_vel, axis=1) < p.max_lin_speed,
-              False),
+              True),
     Condition("still_angular", still_angular,
-              lambda s, p: np.linalg.norm(s.base_ang_vel, axis=1) < p.max_ang_speed, False),
+              lambda s, p: np.linalg.norm(s.base_ang_vel, axis=1) < p.max_ang_speed, True),
 )
 
 

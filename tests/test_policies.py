@@ -1,0 +1,35 @@
+"""The POLICY argument: a checkpoint file, a run folder, an export folder or a shipped policy's name."""
+
+import pytest
+
+from afr_newton import policies
+
+
+def test_each_kind_of_policy_resolves_to_its_checkpoint(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    run.mkdir()
+    for it in (2, 10, 9):
+        (run / f"model_{it}.pt").write_bytes(b"")
+    assert policies.resolve_policy(run) == run / "model_10.pt"  # the latest, by iteration
+    assert policies.resolve_policy(run / "model_2.pt") == run / "model_2.pt"
+    export = tmp_path / "exported"
+    export.mkdir()
+    (export / "policy.json").write_text("{}")
+    (export / policies.EXPORT_CHECKPOINT).write_bytes(b"")
+    assert policies.resolve_policy(str(export)) == export / policies.EXPORT_CHECKPOINT
+    shipped = tmp_path / "assets_policies"
+    (shipped / "go1_test").mkdir(parents=True)
+    (shipped / "go1_test" / policies.EXPORT_CHECKPOINT).write_bytes(b"")
+    monkeypatch.setattr(policies, "POLICY_DIR", shipped)
+    monkeypatch.chdir(tmp_path)
+    assert policies.shipped_policies() == ["go1_test"]
+    assert policies.resolve_policy("go1_test") == shipped / "go1_test" / policies.EXPORT_CHECKPOINT
+
+
+def test_a_policy_that_is_none_of_them_says_what_is_accepted(tmp_path, monkeypatch):
+    monkeypatch.setattr(policies, "POLICY_DIR", tmp_path / "none")
+    with pytest.raises(ValueError, match="model_\\*.pt, a run folder, an export folder or a shipped policy name"):
+        policies.resolve_policy(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="without model_\\*.pt"):
+        policies.resolve_policy(tmp_path / "empty")
