@@ -69,7 +69,7 @@ class RewardParams:
     # base orientation: "literal" g_xy^2 (0 lying on the back) | "tilt" 1 + g_z |g_z| (falls over the whole roll)
     base_orientation_form: str = "tilt"
     # target height: "literal" exp(-((h_target - h) / sigma)^2), h above the terrain | "ramp" clip(h / h_target,
-    # 0, 1), h the base above the mean of the feet along the trunk's up axis (0 or less on the back or side)
+    # 0, 1), h the base's height above the mean of its feet (0 or less on the back, legs up, or on the side)
     target_height_form: str = "ramp"
     # target posture: "literal" exp(-||q - q_stand||^2 / sigma^2) | "norm" exp(-||q - q_stand|| / sigma)
     target_posture_form: str = "norm"
@@ -338,6 +338,10 @@ class EnvCfg:
     # The pose the action is an offset from, q* = q_ref + s a (ours; the paper does not say): "q_init" (the
     # folded start pose) or "q_stand" (the zero action holds the stand).
     action_reference: str = "q_init"
+    # Joint PD gains for every joint [N m / rad], [N m s / rad]; None keeps the robot's own (robots.py; the paper
+    # gives none). Set for the training robot only: an evaluation on another robot uses that robot's gains.
+    kp: float | None = None
+    kd: float | None = None
     history_length: int = 5  # H = 5 (Estimator Encoder section)
     rewards: RewardWeights = field(default_factory=RewardWeights)
     reward_params: RewardParams = field(default_factory=RewardParams)

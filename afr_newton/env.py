@@ -127,7 +127,7 @@ class FallRecoveryEnv:
     def __init__(self, cfg: EnvCfg, *, terrain: TerrainGrid | None = None, robot: RobotSpec | None = None):
         cfg.validate()
         self.cfg = cfg
-        self.spec = robot or get_robot(cfg.robot)
+        self.spec = robot or get_robot(cfg.robot, kp=cfg.kp, kd=cfg.kd)
         self.device = cfg.device or default_device()
         if self.device.startswith("cuda") and not wp.is_cuda_available():
             raise ValueError(f"device {self.device!r} requested but CUDA is not available; use device='cpu'")
@@ -211,7 +211,6 @@ class FallRecoveryEnv:
         self.foot_bodies = wp.array(sc.foot_bodies, dtype=int, device=dev)
         self.foot_pos = z(n, 4, dtype=wp.vec3)
         self.stance_height = z(n)  # base height above the mean of the four feet [m]
-        self.support_height = z(n)  # the same along the trunk's up axis [m]
         self.plane_cos = z(n)  # cos(trunk up axis, normal of the plane through the feet)
         # contacts
         self.foot_force = z(n, 4, dtype=wp.vec3)
@@ -299,7 +298,7 @@ class FallRecoveryEnv:
             base_ang_vel=self.base_ang_vel, q=self.q, qd=self.qd, qd_prev=self.qd_prev, torques=self.torques,
             actions=self.actions, actions_prev=self.actions_prev, actions_prev2=self.actions_prev2,
             foot_contact=self.foot_contact, trunk_contact=self.trunk_contact, nonfinite=self.nonfinite,
-            stance_height=self.stance_height, support_height=self.support_height, plane_cos=self.plane_cos)
+            stance_height=self.stance_height, plane_cos=self.plane_cos)
         self.robot_consts = state.make_struct(
             state.RobotConsts, q_init=self.q_init, action_offset=self.action_offset, q_stand=self.q_stand,
             q_lower=self.q_lower, q_upper=self.q_upper,
@@ -399,7 +398,7 @@ class FallRecoveryEnv:
         self._launch(_yaw_kernel, self.num_envs, [self.base_quat, self.base_yaw])
         self._launch(state.stance_kernel, self.num_envs, [
             self.state_0.body_q, sc.bodies_per_world, self.foot_bodies, sc.foot_radius, self.base_pos,
-            self.base_quat, self.nonfinite, self.foot_pos, self.stance_height, self.support_height, self.plane_cos,
+            self.base_quat, self.nonfinite, self.foot_pos, self.stance_height, self.plane_cos,
         ])
         self._launch(height_map.terrain_height_kernel, self.num_envs, [
             self.mesh_id, self.has_mesh, self.base_pos, 0.0, self.base_height, self.terrain_z,

@@ -181,8 +181,8 @@ def evaluation_env_cfg(train_env: EnvCfg, *, terrains=("all",), episodes: int = 
     from .terrain import resolve_types
 
     env_cfg = dataclasses.replace(train_env)
-    if robot is not None:
-        env_cfg.robot = robot
+    if robot is not None and robot != env_cfg.robot:
+        env_cfg.robot, env_cfg.kp, env_cfg.kd = robot, None, None  # zero-shot: the other robot's own gains
     env_cfg.device = device
     env_cfg.seed = seed
     env_cfg.randomization = randomization_preset(randomization)

@@ -113,7 +113,7 @@ def export_policy(checkpoint, out_dir, *, onnx: bool = True) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ac, cfg = load_policy(checkpoint)
-    spec = get_robot(cfg.env.robot)
+    spec = get_robot(cfg.env.robot, kp=cfg.env.kp, kd=cfg.env.kd)
     policy = DeployablePolicy(ac).eval()
     example = torch.zeros(1, cfg.env.history_length * OBS_DIM)
     paths = []

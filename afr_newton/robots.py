@@ -209,8 +209,9 @@ def _build(name: str) -> RobotSpec:
 _SPECS: dict[str, RobotSpec] = {name: _build(name) for name in ROBOTS}
 
 
-def get_robot(name: str) -> RobotSpec:
-    """The spec of robot ``name`` (case-insensitive; ``-`` and ``_`` are interchangeable).
+def get_robot(name: str, *, kp: float | None = None, kd: float | None = None) -> RobotSpec:
+    """The spec of robot ``name`` (case-insensitive; ``-`` and ``_`` are interchangeable), with every joint's PD
+    stiffness ``kp`` [N m / rad] and damping ``kd`` [N m s / rad] in place of the robot's where given.
 
     Raises:
         ValueError: for an unknown name; the message lists ``ROBOTS``.
@@ -219,8 +220,12 @@ def get_robot(name: str) -> RobotSpec:
     if key not in _SPECS:
         raise ValueError(f"unknown robot {name!r}; known robots: {', '.join(ROBOTS)}")
     spec = _SPECS[key]
+    for what, value in (("kp", kp), ("kd", kd)):
+        if value is not None and not value > 0.0:
+            raise ValueError(f"{what} must be > 0, got {value}; leave it unset to keep {spec.name}'s own gains")
+    gains = {k: (float(v),) * len(spec.joint_names) for k, v in (("kp", kp), ("kd", kd)) if v is not None}
     # A fresh dict each call, so a caller editing link_groups cannot change the registry.
-    return dataclasses.replace(spec, link_groups={k: tuple(v) for k, v in spec.link_groups.items()})
+    return dataclasses.replace(spec, link_groups={k: tuple(v) for k, v in spec.link_groups.items()}, **gains)
 
 
 def stance(spec: RobotSpec, q: tuple[float, ...] | None = None) -> tuple[float, float]:

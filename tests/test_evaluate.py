@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from conftest import flat_cfg
 
-from afr_newton.config import ResetCfg, TrainCfg
+from afr_newton.config import EnvCfg, ResetCfg, TrainCfg
 from afr_newton.env import FallRecoveryEnv
 from afr_newton.evaluate import evaluation_env_cfg, run_episodes
 
@@ -51,3 +51,10 @@ def test_evaluation_starts_supine_whatever_the_training_starts():
     assert train.reset.max_tilt_deg == 180.0  # the training config is left alone
     with pytest.raises(ValueError, match="unknown terrain"):
         evaluation_env_cfg(train, terrains=("lava",))
+
+
+def test_a_transfer_evaluation_uses_the_other_robots_own_gains():
+    train = EnvCfg(kp=35.0, kd=0.5)
+    same = evaluation_env_cfg(train, terrains=("flat",), episodes=2)
+    other = evaluation_env_cfg(train, terrains=("flat",), episodes=2, robot="aliengo")
+    assert (same.kp, same.kd) == (35.0, 0.5) and (other.robot, other.kp, other.kd) == ("aliengo", None, None)

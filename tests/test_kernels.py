@@ -39,7 +39,7 @@ def robot_consts(**given):
 def step_state(n, **given):
     """StepState for n worlds and 12 joints: the given fields, zeros for the others."""
     shapes = {"gravity_b": (n, 3), "base_lin_vel": (n, 3), "base_ang_vel": (n, 3), "base_height": (n,),
-              "trunk_contact": (n,), "foot_contact": (n, 4), "stance_height": (n,), "support_height": (n,),
+              "trunk_contact": (n,), "foot_contact": (n, 4), "stance_height": (n,),
               "plane_cos": (n,)}
     fields = {name: np.zeros(shapes.get(name, (n, 12)), np.float32) for name in StepState.vars}
     fields["nonfinite"] = np.zeros(n, np.int32)
@@ -82,7 +82,7 @@ def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS):
         "actions": RNG.normal(size=(n, 12)).astype(np.float32),
         "actions_prev": RNG.normal(size=(n, 12)).astype(np.float32),
         "actions_prev2": RNG.normal(size=(n, 12)).astype(np.float32),
-        "support_height": RNG.uniform(-0.2, 0.4, n).astype(np.float32),
+        "stance_height": RNG.uniform(-0.2, 0.4, n).astype(np.float32),
         "base_lin_vel": RNG.normal(scale=0.3, size=(n, 3)).astype(np.float32),
         "base_ang_vel": RNG.normal(scale=0.5, size=(n, 3)).astype(np.float32),
     }

@@ -72,3 +72,21 @@ def test_the_default_readings_pay_the_whole_way_up(default_path):
 def test_the_literal_readings_are_flat_away_from_the_stand():
     clean, _ = settled_rewards(LITERAL)
     assert (fifth_shares(clean) < 0.10).any()
+
+
+def test_lying_on_the_back_with_the_legs_up_pays_no_height():
+    """Supine with the legs stretched up in q_stand (the pose the zero action holds with a q_stand reference):
+    the target-height ramp pays nothing there, and all of its weight once standing."""
+    cfg = TrainCfg()
+    e = cfg.env
+    e.num_envs, e.device, e.spawn_upright, e.action_reference = 2, "cpu", True, "q_stand"
+    e.terrain, e.randomization = TerrainCfg(types=("flat",)), randomization_preset("none")
+    env = FallRecoveryEnv(e)
+    env.reset()
+    env.set_pose([1], base_pos=[[0.0, 0.0, 0.12]], base_quat=[[1.0, 0.0, 0.0, 0.0]], joint_pos=[env.spec.q_stand])
+    k = env.reward_term_names.index("target_height")
+    for _ in range(30):
+        _, _, _, _, info = env.step(torch.zeros(2, 12))
+    height = info["reward_terms"][:, k].numpy() / (e.rewards.target_height * e.policy_dt)
+    assert info["terminal_gravity"][1, 2] > 0.9 > -0.9 > info["terminal_gravity"][0, 2]  # on its back; standing
+    assert height[1] == 0.0 and height[0] > 0.9

@@ -468,3 +468,12 @@ def test_newton_no_self_penetration(name):
             gap = float(normal[i] @ (w1 - w0)) - float(thick[i])
             pair = (b.body_label[shape_body[s0[i]]], b.body_label[shape_body[s1[i]]])
             assert gap > 0.005, (pose, pair, gap)
+
+
+def test_pd_gain_override_reaches_every_joint_and_leaves_the_registry():
+    spec = get_robot("go1", kp=35.0, kd=0.5)
+    assert spec.kp == (35.0,) * 12 and spec.kd == (0.5,) * 12
+    assert get_robot("go1").kp == (30.0,) * 12 and get_robot("go1").kd == (0.8,) * 12
+    assert get_robot("go1", kd=0.5).kp == (30.0,) * 12
+    with pytest.raises(ValueError, match="kp must be > 0"):
+        get_robot("go1", kp=0.0)

@@ -52,11 +52,11 @@ def success_now(base, quat, feet, *, loaded=(1, 1, 1, 1), trunk=0.0, lin_vel=(0,
     body_q[0, :3], body_q[0, 3:] = base, quat
     body_q[1:, :3], body_q[1:, 6] = feet, 1.0
     arr = lambda x, dt=float: wp.array(np.asarray(x, np.float32), dtype=dt, device=DEV)  # noqa: E731
-    stance, support, plane = (wp.zeros(1, dtype=float, device=DEV) for _ in range(3))
+    stance, plane = (wp.zeros(1, dtype=float, device=DEV) for _ in range(2))
     wp.launch(state.stance_kernel, 1, inputs=[
         wp.array(body_q, dtype=wp.transform, device=DEV), 5, wp.array([1, 2, 3, 4], dtype=int, device=DEV),
         FOOT_RADIUS, arr([base], wp.vec3), arr([quat], wp.quat), wp.zeros(1, dtype=int, device=DEV),
-        wp.zeros((1, 4), dtype=wp.vec3, device=DEV), stance, support, plane], device=DEV)
+        wp.zeros((1, 4), dtype=wp.vec3, device=DEV), stance, plane], device=DEV)
     g_b = rot(quat).T @ np.array([0.0, 0.0, -1.0])
     zeros = lambda *shape: wp.zeros(shape, dtype=float, device=DEV)  # noqa: E731
     s = make_struct(
@@ -64,7 +64,7 @@ def success_now(base, quat, feet, *, loaded=(1, 1, 1, 1), trunk=0.0, lin_vel=(0,
         base_ang_vel=arr([ang_vel], wp.vec3), q=zeros(1, 12), qd=zeros(1, 12), qd_prev=zeros(1, 12),
         torques=zeros(1, 12), actions=zeros(1, 12), actions_prev=zeros(1, 12), actions_prev2=zeros(1, 12),
         foot_contact=arr([loaded]), trunk_contact=arr([trunk]), nonfinite=wp.zeros(1, dtype=int, device=DEV),
-        stance_height=stance, support_height=support, plane_cos=plane)
+        stance_height=stance, plane_cos=plane)
     sc = SuccessCfg()
     p = make_struct(terminations.TerminationParams, max_gravity_z=sc.max_gravity_z,
                     min_height=sc.min_height_fraction * GO1.nominal_height, min_feet=sc.min_feet_in_contact,

@@ -190,8 +190,8 @@ def height_ramp(h: float, h_target: float) -> float:
 
 @wp.func
 def target_height_ramp(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
-    """clip(h / h_target, 0, 1), h the base above the mean of the feet along the trunk's up axis [m]."""
-    return height_ramp(s.support_height[w], c.nominal_height)
+    """clip(h / h_target, 0, 1), h the base's height above the mean of its feet [m] (0 on the back or side)."""
+    return height_ramp(s.stance_height[w], c.nominal_height)
 
 
 @wp.func
@@ -218,7 +218,7 @@ def stand_still(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
         return 0.0
     a = wp.length(s.base_lin_vel[w]) / p.still_lin_speed
     b = wp.length(s.base_ang_vel[w]) / p.still_ang_speed
-    return height_ramp(s.support_height[w], c.nominal_height) * wp.exp(-a * a - b * b)
+    return height_ramp(s.stance_height[w], c.nominal_height) * wp.exp(-a * a - b * b)
 
 
 # NumPy references, one per term: (s, c, p) are the structs' fields as arrays (state.struct_numpy), -> (N,).
@@ -251,7 +251,7 @@ def _target_posture_norm_np(s, c, p):
 
 
 def _height_ramp_np(s, c):
-    return np.clip(s.support_height / c.nominal_height, 0.0, 1.0)
+    return np.clip(s.stance_height / c.nominal_height, 0.0, 1.0)
 
 
 def _stand_still_np(s, c, p):

@@ -33,7 +33,6 @@ class StepState:
     trunk_contact: wp.array[float]  # 1.0 where the trunk touches the terrain
     nonfinite: wp.array[int]  # 0, NONFINITE or DIVERGED
     stance_height: wp.array[float]  # base height above the mean height of the four feet [m] (stance_kernel)
-    support_height: wp.array[float]  # the same along the trunk's up axis [m]
     plane_cos: wp.array[float]  # cos(trunk up axis, normal of the plane through the feet)
 
 
@@ -166,13 +165,11 @@ def stance_kernel(
     # outputs
     foot_pos: wp.array2d[wp.vec3],
     stance_height: wp.array[float],
-    support_height: wp.array[float],
     plane_cos: wp.array[float],
 ):
     """Per world: the foot sphere centres [m] (world frame, leg order), the stance height [m] (base
-    height above the mean of the four feet's lowest points), the support height [m] (the same along the
-    trunk's up axis: how far the legs hold the trunk up; negative for a robot on its back with its feet
-    on the ground), and the cosine between the trunk's up axis and the normal of the plane through the
+    height above the mean of the four feet's lowest points, along gravity: negative for a robot on its back
+    with its legs in the air), and the cosine between the trunk's up axis and the normal of the plane through the
     feet (cross product of the diagonals FR-RL and FL-RR; it is the terrain's plane where all four feet are
     loaded)."""
     w = wp.tid()
@@ -180,7 +177,6 @@ def stance_kernel(
         for f in range(4):
             foot_pos[w, f] = wp.vec3(0.0)
         stance_height[w] = 0.0
-        support_height[w] = 0.0
         plane_cos[w] = -1.0
         return
     mean = wp.vec3(0.0)
@@ -190,7 +186,6 @@ def stance_kernel(
         mean += 0.25 * p
     up = wp.quat_rotate(base_quat[w], wp.vec3(0.0, 0.0, 1.0))
     stance_height[w] = base_pos[w][2] - mean[2] + foot_radius
-    support_height[w] = wp.dot(base_pos[w] - mean, up) + foot_radius
     normal = wp.cross(foot_pos[w, 0] - foot_pos[w, 3], foot_pos[w, 1] - foot_pos[w, 2])
     length = wp.length(normal)
     plane_cos[w] = wp.where(length > 1.0e-6, wp.dot(up, normal) / length, -1.0)
