@@ -292,7 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--iterations", type=int, default=None)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--device", default=None, help="cuda or cpu (default: cuda if available)")
-    t.add_argument("--randomization", default="table2", choices=["table2", "payload", "none"])
+    t.add_argument("--randomization", default="payload", choices=["table2", "payload", "none"],
+                   help="payload (default): nominal link masses; table2: every row of the paper's Table II")
     t.add_argument("--steps-per-env", type=int, default=None)
     t.add_argument("--save-interval", type=int, default=50)
     t.add_argument("--log-dir", default="runs")

@@ -331,13 +331,13 @@ class EnvCfg:
     sim_dt: float = 0.005  # s; decimation 4 -> 50 Hz policy (legged_gym convention)
     decimation: int = 4
     episode_length: int = 350  # Implementation Details: 350 timesteps (7 s at 50 Hz)
-    # q* = q_init + s a; s = 1 as the paper writes it. (Issue 2 chose 0.5 "unless you measure better": at
-    # 0.5 no CPU A/B learned to roll over from supine, at 1 with correlated noise and the penalty
-    # curriculum it did; benchmarks/RESULTS.md, "Rolling over from supine".)
-    action_scale: float = 1.0
-    # The pose the action is an offset from, q* = q_ref + s a (ours; the paper does not say): "q_init" (the
-    # folded start pose) or "q_stand" (the zero action holds the stand).
-    action_reference: str = "q_init"
+    # q* = q_ref + s a; the paper writes s = 1 (ours: 0.5). Under the exploration noise of the first hundreds of
+    # iterations (std 0.5) a stand held at s = 1 topples and pays less than lying on the belly; at 0.5 it pays
+    # 2.4 x more (benchmarks/RESULTS.md, "Standing up").
+    action_scale: float = 0.5
+    # The pose the action is an offset from, q* = q_ref + s a (ours; the paper does not say): "q_stand" (the zero
+    # action holds the stand) or "q_init" (the folded start pose).
+    action_reference: str = "q_stand"
     # Joint PD gains for every joint [N m / rad], [N m s / rad]; None keeps the robot's own (robots.py; the paper
     # gives none). Set for the training robot only: an evaluation on another robot uses that robot's gains.
     kp: float | None = None
@@ -345,7 +345,10 @@ class EnvCfg:
     history_length: int = 5  # H = 5 (Estimator Encoder section)
     rewards: RewardWeights = field(default_factory=RewardWeights)
     reward_params: RewardParams = field(default_factory=RewardParams)
-    randomization: DomainRandomization = field(default_factory=DomainRandomization)
+    # Training randomization (ours: the "payload" preset, Table III's condition). Under Table II's link masses (on
+    # average 2.4 x the Go1's) a Go1 commanding q_stand from its belly stands in 10 of 64 worlds, 64 of 64 under
+    # "payload" (benchmarks/stand_hold.py); Table II stays the "table2" preset.
+    randomization: DomainRandomization = field(default_factory=lambda: randomization_preset("payload"))
     terrain: TerrainCfg = field(default_factory=TerrainCfg)
     obs_scales: ObsScales = field(default_factory=ObsScales)
     success: SuccessCfg = field(default_factory=SuccessCfg)
@@ -559,6 +562,7 @@ class TrainCfg:
 def go1_train(*, num_envs: int = 4096, terrain: tuple[str, ...] = ("all",)) -> TrainCfg:
     """The paper's training setup: Go1, Table II randomization, all 8 terrains, AFR networks."""
     cfg = TrainCfg()
+    cfg.env.randomization = randomization_preset("table2")
     cfg.env.num_envs = num_envs
     cfg.env.terrain.types = terrain
     return cfg
@@ -598,6 +602,7 @@ def to_dict(cfg) -> dict:
 #: white exploration noise, and a noise correlation that stays constant.
 ADDED_LATER: dict[tuple[type, str], object] = {
     (RewardWeights, "stand_still"): 0.0,
+    (EnvCfg, "action_reference"): "q_init",
     (RewardParams, "base_orientation_form"): "literal",
     (RewardParams, "target_height_form"): "literal",
     (RewardParams, "target_posture_form"): "literal",

@@ -34,10 +34,10 @@ def stand_env():
 
 @pytest.fixture(scope="session")
 def dr_env():
-    """64 worlds with Table II randomization, supine starts (default)."""
+    """64 worlds with Table II randomization, supine starts."""
     from afr_newton.env import FallRecoveryEnv
 
-    return FallRecoveryEnv(flat_cfg(64))
+    return FallRecoveryEnv(flat_cfg(64, randomization=randomization_preset("table2")))
 
 
 @pytest.fixture(scope="session")

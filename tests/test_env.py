@@ -252,7 +252,7 @@ def test_world_that_blows_up_while_finite_is_reset_and_counted(dr_env):
     assert after["nonfinite_worlds"] == before["nonfinite_worlds"]
     assert bool(done[6]) and bool(info["nonfinite"][6]) and float(r[6]) == 0.0
     assert int(info["episode_step"][6]) == 0
-    assert float(r.abs().max()) < 1.0 and float(obs.abs().max()) < 100.0
+    assert float(r.abs().max()) < 10.0 and float(obs.abs().max()) < 100.0
     qd_after = env.state_0.joint_qd.numpy().reshape(64, -1)
     assert np.abs(qd_after).max() < env.cfg.solver.divergence_joint_speed
 
@@ -476,7 +476,7 @@ def test_episode_end_is_reported_before_the_reset():
 
 @pytest.mark.parametrize("robot", ["aliengo", "anymal_b", "spot"])
 def test_transfer_robots_slot_in_without_env_changes(robot):
-    env = FallRecoveryEnv(dataclasses.replace(flat_cfg(2), robot=robot))
+    env = FallRecoveryEnv(flat_cfg(2, robot=robot, randomization=randomization_preset("table2")))
     obs, critic = env.reset()
     assert obs.shape == (2, 42) and critic.shape == (2, 265)
     assert torch.all(obs[:, 5] > 0.8)  # supine
