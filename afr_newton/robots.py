@@ -44,7 +44,7 @@ class RobotSpec:
         foot_bodies: foot links (fixed to the calves; sphere colliders), leg order.
         link_groups: "base", "hip", "thigh", "calf" -> body names (leg order), the links whose masses the
             domain randomization and the mass estimator address.
-        q_init: folded start posture [rad]; actions are offsets from it (q* = q_init + s a).
+        q_init: folded start posture [rad] (supine starts; with ``action_reference="q_init"`` the action's offset).
         q_stand: published stand pose [rad] (the target-posture reward).
         kp: PD stiffness [N m / rad]. kd: PD damping [N m s / rad].
         effort_limit [N m], velocity_limit [rad/s], joint_lower / joint_upper [rad]: the URDF's.
