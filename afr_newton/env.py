@@ -745,9 +745,7 @@ class FallRecoveryEnv:
 
     def actions_for_pose(self, joint_pos) -> torch.Tensor:
         """The raw action whose PD target is ``joint_pos`` (12, policy order) in every world."""
-        offset = self.spec.q_stand if self.cfg.action_reference == "q_stand" else self.spec.q_init
-        a = ((np.asarray(joint_pos, dtype=np.float32) - np.asarray(offset, dtype=np.float32))
-             / self.cfg.action_scale)
+        a = (np.asarray(joint_pos, dtype=np.float32) - self.action_offset.numpy()) / self.cfg.action_scale
         return torch.as_tensor(np.tile(a, (self.num_envs, 1)), device=self.torch_device)
 
     # checkpointing ---------------------------------------------------------------------------------

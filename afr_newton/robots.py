@@ -220,10 +220,12 @@ def get_robot(name: str, *, kp: float | None = None, kd: float | None = None) ->
     if key not in _SPECS:
         raise ValueError(f"unknown robot {name!r}; known robots: {', '.join(ROBOTS)}")
     spec = _SPECS[key]
+    gains = {}
     for what, value in (("kp", kp), ("kd", kd)):
-        if value is not None and not value > 0.0:
-            raise ValueError(f"{what} must be > 0, got {value}; leave it unset to keep {spec.name}'s own gains")
-    gains = {k: (float(v),) * len(spec.joint_names) for k, v in (("kp", kp), ("kd", kd)) if v is not None}
+        if value is not None:
+            if not value > 0.0:
+                raise ValueError(f"{what} must be > 0, got {value}; leave it unset to keep {spec.name}'s own gains")
+            gains[what] = (float(value),) * len(spec.joint_names)
     # A fresh dict each call, so a caller editing link_groups cannot change the registry.
     return dataclasses.replace(spec, link_groups={k: tuple(v) for k, v in spec.link_groups.items()}, **gains)
 

@@ -246,13 +246,13 @@ def test_world_that_blows_up_while_finite_is_reset_and_counted(dr_env):
     qd = env.state_0.joint_qd.numpy()
     qd[6 * env.scene.dof_stride + 8] = 2000.0
     env.state_0.joint_qd.assign(qd)
-    obs, critic, r, done, info = env.step(torch.zeros(64, 12))
+    obs, critic, r, done, info = env.step(env.actions_for_pose(env.spec.q_init))  # the others hold the fold
     after = env.check_health(raise_on_overflow=False)
     assert after["diverged_worlds"] == before["diverged_worlds"] + 1  # counted apart from non-finite worlds
     assert after["nonfinite_worlds"] == before["nonfinite_worlds"]
     assert bool(done[6]) and bool(info["nonfinite"][6]) and float(r[6]) == 0.0
     assert int(info["episode_step"][6]) == 0
-    assert float(r.abs().max()) < 10.0 and float(obs.abs().max()) < 100.0
+    assert float(r.abs().max()) < 1.0 and float(obs.abs().max()) < 100.0
     qd_after = env.state_0.joint_qd.numpy().reshape(64, -1)
     assert np.abs(qd_after).max() < env.cfg.solver.divergence_joint_speed
 

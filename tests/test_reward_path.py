@@ -33,11 +33,10 @@ def settled_rewards(overrides=(), noise: float = 0.1) -> tuple[np.ndarray, np.nd
     q_init, q_stand = np.asarray(env.spec.q_init), np.asarray(env.spec.q_stand)
     f = np.concatenate([FRACTIONS, FRACTIONS])
 
-    offset = q_stand if e.action_reference == "q_stand" else q_init
+    fold = env.actions_for_pose(q_init)
 
     def action(frac):  # the PD target q_init + frac (q_stand - q_init) in each world
-        target = q_init[None] + frac[:, None] * (q_stand - q_init)[None]
-        return torch.as_tensor((target - offset[None]) / e.action_scale, dtype=torch.float32)
+        return fold + torch.as_tensor(frac[:, None] * (q_stand - q_init)[None] / e.action_scale, dtype=torch.float32)
 
     for _ in range(60):  # sink onto the folded legs
         env.step(action(np.zeros_like(f)))
