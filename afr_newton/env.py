@@ -317,6 +317,7 @@ class FallRecoveryEnv:
             dof_vel=o.dof_vel, action=o.action)
         self.reward_coeffs = state.make_struct(
             rewards.RewardCoeffs, weights=self.reward_weights, upright_epsilon=rp.upright_epsilon,
+            upright_sigma=rp.upright_sigma,
             target_height_sigma=rp.target_height_sigma, target_posture_sigma=rp.target_posture_sigma,
             joint_velocity_soft_fraction=rp.joint_velocity_soft_fraction,
             joint_velocity_excess_clip=rp.joint_velocity_excess_clip, dt=cfg.policy_dt,
@@ -329,7 +330,8 @@ class FallRecoveryEnv:
             episode_length=cfg.episode_length, policy_dt=cfg.policy_dt)
         self.pose_params = state.make_struct(
             resets.PoseParams, joint_noise=r.joint_noise, max_tilt=math.radians(r.max_tilt_deg),
-            xy_jitter=r.spawn_xy_jitter, spawn_upright=int(cfg.spawn_upright))
+            xy_jitter=r.spawn_xy_jitter, spawn_upright=int(cfg.spawn_upright),
+            standing_fraction=r.standing_fraction)
         self.nominal_bodies = state.make_struct(
             randomization.NominalBodies, group=self.body_group, mass=self.nominal_body_mass,
             inertia=self.nominal_body_inertia, com=self.nominal_body_com)
