@@ -283,9 +283,6 @@ class ResetCfg:
     joint_noise: float = 0.3  # rad, uniform around q_init, clipped to the joint limits
     max_drop: float = 0.05  # m: lowest point of the robot within this height above the terrain
     spawn_xy_jitter: float = 0.1  # m around the chosen spawn point
-    # Fraction of starts that stand level in q_stand instead (ours; MuJoCo Playground's Go1 getup starts 40 %
-    # standing): the learner sees the goal it is paid for. 0 is the paper's all-fallen starts.
-    standing_fraction: float = 0.0
 
 
 @dataclass
@@ -387,8 +384,6 @@ class EnvCfg:
             raise ValueError(f"EnvCfg.action_reference must be 'q_init' or 'q_stand', got {self.action_reference!r}")
         if self.history_length < 1:
             raise ValueError("EnvCfg.history_length must be >= 1")
-        if not 0.0 <= self.reset.standing_fraction <= 1.0:
-            raise ValueError(f"ResetCfg.standing_fraction must be in [0, 1], got {self.reset.standing_fraction}")
         if self.action_scale <= 0.0:
             raise ValueError("EnvCfg.action_scale must be > 0")
         rp = self.reward_params

@@ -330,8 +330,7 @@ class FallRecoveryEnv:
             episode_length=cfg.episode_length, policy_dt=cfg.policy_dt)
         self.pose_params = state.make_struct(
             resets.PoseParams, joint_noise=r.joint_noise, max_tilt=math.radians(r.max_tilt_deg),
-            xy_jitter=r.spawn_xy_jitter, spawn_upright=int(cfg.spawn_upright),
-            standing_fraction=r.standing_fraction)
+            xy_jitter=r.spawn_xy_jitter, spawn_upright=int(cfg.spawn_upright))
         self.nominal_bodies = state.make_struct(
             randomization.NominalBodies, group=self.body_group, mass=self.nominal_body_mass,
             inertia=self.nominal_body_inertia, com=self.nominal_body_com)
