@@ -75,9 +75,7 @@ class RewardParams:
     target_posture_form: str = "norm"
     # angular velocity limit: "literal" max(||qd|| - 0.8, 0) | "soft_limit" sum_j clip(|qd_j| - 0.8 qd_max_j, 0, 1)
     angular_velocity_limit_form: str = "literal"
-    upright_epsilon: float = 0.1  # eps of the "upright" gate |g_z + 1| < eps (target posture, stand_still) [1] (~26 deg); ours
-    # eps inside the Upright Orientation term exp(-(g_z + 1)^2 / (2 eps^2)) [1]; Table I writes the gate's eps
-    upright_sigma: float = 0.1
+    upright_epsilon: float = 0.1  # eps on |g_z + 1| of the upright term and the posture gate [1] (~26 deg); ours
     target_height_sigma: float = 1.0  # sigma of the literal target-height term [m]; 1 is Table I's form
     target_posture_sigma: float = 2.0  # sigma of the target-posture term [rad]; 1 with the literal form is Table I's
     joint_velocity_soft_fraction: float = 0.8  # soft_limit Angular Velocity Limit's soft limit, x qd_max [1]
@@ -387,9 +385,8 @@ class EnvCfg:
         if self.action_scale <= 0.0:
             raise ValueError("EnvCfg.action_scale must be > 0")
         rp = self.reward_params
-        if min(rp.upright_epsilon, rp.upright_sigma, rp.target_height_sigma, rp.target_posture_sigma) <= 0.0:
-            raise ValueError("RewardParams.upright_epsilon, upright_sigma, target_height_sigma and target_posture_sigma "
-                             "must be > 0")
+        if rp.upright_epsilon <= 0.0 or rp.target_height_sigma <= 0.0 or rp.target_posture_sigma <= 0.0:
+            raise ValueError("RewardParams.upright_epsilon, target_height_sigma and target_posture_sigma must be > 0")
         if not (0.0 < rp.penalty_curriculum_start <= 1.0 and 0.0 < rp.penalty_curriculum_rate <= 1.0):
             raise ValueError("RewardParams.penalty_curriculum_start and penalty_curriculum_rate must be in (0, 1]")
         for name, choices in REWARD_FORMS.items():

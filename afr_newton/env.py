@@ -317,7 +317,6 @@ class FallRecoveryEnv:
             dof_vel=o.dof_vel, action=o.action)
         self.reward_coeffs = state.make_struct(
             rewards.RewardCoeffs, weights=self.reward_weights, upright_epsilon=rp.upright_epsilon,
-            upright_sigma=rp.upright_sigma,
             target_height_sigma=rp.target_height_sigma, target_posture_sigma=rp.target_posture_sigma,
             joint_velocity_soft_fraction=rp.joint_velocity_soft_fraction,
             joint_velocity_excess_clip=rp.joint_velocity_excess_clip, dt=cfg.policy_dt,

@@ -100,7 +100,6 @@ def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS):
     d["foot_contact"][calm] = 1.0
     d["trunk_contact"][calm] = 0.0
     p = struct_of(rewards.RewardCoeffs, weights=rewards.term_weights(table, RewardWeights()), upright_epsilon=0.1,
-                  upright_sigma=0.4,
                   target_height_sigma=1.0, target_posture_sigma=posture_sigma, joint_velocity_soft_fraction=0.8,
                   joint_velocity_excess_clip=1.0, dt=0.02, scale=0.02, only_positive=only_positive,
                   still_lin_speed=0.3, still_ang_speed=0.5)

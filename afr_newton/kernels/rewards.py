@@ -36,8 +36,7 @@ class RewardCoeffs:
     """The weights and the constants inside the term formulas (config.RewardParams)."""
 
     weights: wp.array[float]  # w_k per term in table order, penalty curriculum applied (written in place)
-    upright_epsilon: float  # eps of the upright gate |g_z + 1| < eps
-    upright_sigma: float  # eps inside the Upright Orientation term
+    upright_epsilon: float  # eps on |g_z + 1|
     target_height_sigma: float  # [m]
     target_posture_sigma: float  # [rad]
     joint_velocity_soft_fraction: float  # of the URDF velocity limit
@@ -73,9 +72,9 @@ def base_orientation(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> f
 
 @wp.func
 def upright_orientation(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
-    """exp(-(g_z + 1)^2 / (2 eps^2)), eps = upright_sigma: 1 when the base is level and right side up."""
+    """exp(-(g_z + 1)^2 / (2 eps^2)): 1 when the base is level and right side up."""
     d = s.gravity_b[w][2] + 1.0
-    return wp.exp(-d * d / (2.0 * p.upright_sigma * p.upright_sigma))
+    return wp.exp(-d * d / (2.0 * p.upright_epsilon * p.upright_epsilon))
 
 
 @wp.func
@@ -228,7 +227,7 @@ def _gate_np(s, p):
 
 
 def _upright_orientation_np(s, c, p):
-    return np.exp(-((s.gravity_b[:, 2] + 1.0) ** 2) / (2 * p.upright_sigma**2))
+    return np.exp(-((s.gravity_b[:, 2] + 1.0) ** 2) / (2 * p.upright_epsilon**2))
 
 
 def _target_posture_np(s, c, p):
