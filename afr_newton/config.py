@@ -424,10 +424,6 @@ class EnvCfg:
 VARIANTS: tuple[str, ...] = ("afr", "afr_raw", "ppo")
 
 
-#: NetworkCfg.std_mode's choices.
-STD_MODES: tuple[str, ...] = ("network", "learned", "schedule")
-
-
 @dataclass
 class NetworkCfg:
     variant: str = "afr"  # afr | afr_raw | ppo (Compared Methods section)
@@ -438,22 +434,16 @@ class NetworkCfg:
     actor_hidden: tuple[int, ...] = (512, 256, 128)
     critic_hidden: tuple[int, ...] = (512, 256, 128)
     activation: str = "elu"
-    # Actor std: "network" (sigma_theta(o^a_t), the paper), "learned" (a learned constant vector) or
-    # "schedule" (one std for every state and action, falling linearly from init_std to final_std over
-    # std_decay_iterations and constant after: exploration_std_at).
+    # Actor std: "network" (sigma_theta(o^a_t), the paper) or "learned" (a learned constant vector).
     std_mode: str = "network"
     init_std: float = 1.0
     min_std: float = 0.05
-    final_std: float = 0.2
-    std_decay_iterations: int = 500
 
     def validate(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
-        if self.std_mode not in STD_MODES:
-            raise ValueError(f"NetworkCfg.std_mode must be one of {', '.join(STD_MODES)}, got {self.std_mode!r}")
-        if self.std_mode == "schedule" and not (0.0 < self.final_std and self.std_decay_iterations >= 0):
-            raise ValueError("NetworkCfg.final_std must be > 0 and std_decay_iterations >= 0")
+        if self.std_mode not in ("network", "learned"):
+            raise ValueError(f"NetworkCfg.std_mode must be 'network' or 'learned', got {self.std_mode!r}")
         if self.activation not in ("elu", "relu", "tanh", "silu"):
             raise ValueError(f"NetworkCfg.activation {self.activation!r} not one of elu, relu, tanh, silu")
 

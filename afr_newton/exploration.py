@@ -98,14 +98,6 @@ def noise_correlation_at(iteration: int, beta: float, decay_iterations: int) -> 
     return beta * max(0.0, 1.0 - iteration / decay_iterations)
 
 
-def exploration_std_at(iteration: int, init_std: float, final_std: float, decay_iterations: int) -> float:
-    """The actor's std at a training iteration under ``NetworkCfg.std_mode = "schedule"``: init_std falling
-    linearly to final_std at iteration ``decay_iterations``, final_std after it (0: final_std throughout)."""
-    if decay_iterations <= 0:
-        return final_std
-    return init_std + (final_std - init_std) * min(1.0, iteration / decay_iterations)
-
-
 def exploration_noise(num_envs: int, num_actions: int, beta: float, device) -> CorrelatedNoise | WhiteNoise:
     """The rollout's noise for ``PPOCfg.noise_correlation = beta``: ``CorrelatedNoise`` for beta > 0,
     ``WhiteNoise`` for 0. Callers pass ``noise.step()`` to ``ActorCritic.sample`` and ``noise.restart(dones)``

@@ -179,16 +179,15 @@ class GaussianActor(nn.Module):
     sigma = softplus(std_head(features)) + min_std; the std head starts with zero weights and a bias giving
     sigma = init_std exactly, so the initial exploration is the configured one and the head still learns.
     ``std_mode == "learned"``: sigma = softplus(p) + min_std with p a learned (num_actions,) vector
-    (state independent), initialised to give init_std. ``std_mode == "schedule"``: sigma is a buffer, init_std
-    at first, that the runner sets every iteration (``set_std``); it has no gradient."""
+    (state independent), initialised to give init_std."""
 
     def __init__(self, in_dim: int, hidden: Sequence[int], num_actions: int, activation: str, *,
                  std_mode: str, init_std: float, min_std: float) -> None:
         super().__init__()
         if len(hidden) < 1:
             raise ValueError("GaussianActor needs at least one hidden layer (NetworkCfg.actor_hidden)")
-        if std_mode not in ("network", "learned", "schedule"):
-            raise ValueError(f"std_mode must be 'network', 'learned' or 'schedule', got {std_mode!r}")
+        if std_mode not in ("network", "learned"):
+            raise ValueError(f"std_mode must be 'network' or 'learned', got {std_mode!r}")
         if not (0.0 <= min_std < init_std):
             raise ValueError(f"need 0 <= min_std < init_std, got min_std={min_std}, init_std={init_std}")
         self.std_mode = std_mode
@@ -201,26 +200,14 @@ class GaussianActor(nn.Module):
             nn.init.zeros_(self.std_head.weight)
             nn.init.constant_(self.std_head.bias, raw_init)
             self.std_param = None
-        elif std_mode == "learned":
+        else:
             self.std_head = None
             self.std_param = nn.Parameter(torch.full((num_actions,), raw_init))
-        else:
-            self.std_head, self.std_param = None, None
-            self.register_buffer("std_value", torch.full((num_actions,), float(init_std)))
-
-    @torch.no_grad()
-    def set_std(self, std: float) -> None:
-        """The std of every state and action from now on (``std_mode == "schedule"``), in place."""
-        if self.std_mode != "schedule":
-            raise ValueError(f"set_std needs std_mode 'schedule', this actor's is {self.std_mode!r}")
-        self.std_value.fill_(std)
 
     def forward(self, actor_input: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(mean (N, A), std (N, A))."""
         features = self.trunk(actor_input)
         mean = self.mean_head(features)
-        if self.std_mode == "schedule":
-            return mean, self.std_value.expand_as(mean)
         if self.std_head is not None:
             raw = self.std_head(features)
         else:

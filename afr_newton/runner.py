@@ -18,7 +18,7 @@ import torch
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import TrainCfg, to_dict, train_cfg_from_dict
-from .exploration import exploration_noise, exploration_std_at, noise_correlation_at
+from .exploration import exploration_noise, noise_correlation_at
 from .networks import ActorCritic
 from .ppo import PPO
 from .storage import RolloutStorage
@@ -240,10 +240,6 @@ class OnPolicyRunner:
             if ppo.noise_correlation > 0.0 and ppo.noise_correlation_decay > 0:
                 self.noise.set_beta(noise_correlation_at(self.iteration, ppo.noise_correlation,
                                                          ppo.noise_correlation_decay))
-            net = self.cfg.network
-            if net.std_mode == "schedule":
-                self.ac.actor.set_std(exploration_std_at(self.iteration, net.init_std, net.final_std,
-                                                         net.std_decay_iterations))
             self.stats.clear()
             self.rollout()
             # read the device counters once per rollout, before learning from it: an overflow raises here

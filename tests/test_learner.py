@@ -297,19 +297,6 @@ def test_ppo_actor_reads_only_the_newest_frame():
 # ---------------------------------------------------------------------------------------------------
 
 
-def test_scheduled_std_is_one_value_without_gradient_that_set_std_moves():
-    ac = make_ac("afr", "schedule")
-    obs_history, _ = random_inputs(8)
-    torch.testing.assert_close(ac.distribution(obs_history).stddev, torch.full((8, NUM_ACTIONS), NetworkCfg().init_std))
-    ac.actor.set_std(0.3)
-    dist = ac.distribution(obs_history)
-    torch.testing.assert_close(dist.stddev, torch.full((8, NUM_ACTIONS), 0.3))
-    assert not dist.stddev.requires_grad
-    assert "actor.std_value" in ac.state_dict()  # a checkpoint keeps it
-    with pytest.raises(ValueError, match="schedule"):
-        make_ac("afr", "learned").actor.set_std(0.3)
-
-
 @pytest.mark.parametrize("std_mode", ["network", "learned"])
 def test_std_modes(std_mode):
     torch.manual_seed(0)
@@ -349,7 +336,7 @@ def fill_random_rollout(storage: RolloutStorage, ac: ActorCritic, gen: torch.Gen
 
 
 @pytest.mark.parametrize("variant", ["afr", "afr_raw", "ppo"])
-@pytest.mark.parametrize("std_mode", ["network", "learned", "schedule"])
+@pytest.mark.parametrize("std_mode", ["network", "learned"])
 def test_update_runs_for_every_variant(variant, std_mode):
     torch.manual_seed(0)
     ac = make_ac(variant, std_mode)

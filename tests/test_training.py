@@ -11,7 +11,7 @@ from conftest import flat_cfg
 from afr_newton.checkpoint import CheckpointError, load_checkpoint
 from afr_newton.config import TrainCfg
 from afr_newton.env import FallRecoveryEnv
-from afr_newton.exploration import exploration_std_at, noise_correlation_at
+from afr_newton.exploration import noise_correlation_at
 from afr_newton.kernels import contacts
 from afr_newton.kernels.rewards import PENALTY_CURRICULUM_TERMS, REWARD_TERMS
 from afr_newton.runner import EpisodeStats, OnPolicyRunner, noise_correlation_of_checkpoint, penalty_scale
@@ -281,22 +281,6 @@ def test_noise_correlation_decays_to_white_noise_over_the_configured_iterations(
     assert noise_correlation_at(0, 0.8, 4) == 0.8 and noise_correlation_at(3, 0.8, 0) == 0.8
     with pytest.raises(ValueError, match="noise_correlation_decay"):
         dataclasses.replace(cfg.ppo, noise_correlation_decay=-1).validate()
-
-
-def test_scheduled_std_falls_linearly_and_the_rollout_samples_with_it(small_env):
-    """NetworkCfg.std_mode = "schedule": the rollout of iteration i samples with std
-    init + (final - init) min(1, i / decay), logged as action_std."""
-    cfg = small_train_cfg(steps=8)
-    cfg.network = dataclasses.replace(cfg.network, std_mode="schedule", init_std=1.0, final_std=0.2,
-                                      std_decay_iterations=4)
-    runner = OnPolicyRunner(small_env, cfg)
-    runner.learn(3)
-    stds = [row["action_std"] for row in runner.history_log]
-    assert stds == [pytest.approx(1.0), pytest.approx(0.8), pytest.approx(0.6)], stds
-    runner.iteration = 9
-    runner.learn(1)
-    assert runner.history_log[-1]["action_std"] == pytest.approx(0.2)
-    assert exploration_std_at(2, 1.0, 0.2, 0) == 0.2
 
 
 def test_rollout_stores_what_a_plain_step_loop_stores(small_env):
