@@ -64,7 +64,7 @@ def quat_rotate_inv_np(q, v):
 # ------------------------------------------------------------------------------------------------
 
 
-def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS, still_min_height=0.0):
+def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS):
     """Random robot states (a sixth of them upright, still and near the stand pose) as the reward kernel's
     structs, with the default weights of ``table``."""
     g = RNG.normal(size=(n, 3))
@@ -102,7 +102,7 @@ def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS, st
     p = struct_of(rewards.RewardCoeffs, weights=rewards.term_weights(table, RewardWeights()), upright_epsilon=0.1,
                   target_height_sigma=1.0, target_posture_sigma=posture_sigma, joint_velocity_soft_fraction=0.8,
                   joint_velocity_excess_clip=1.0, dt=0.02, scale=0.02, only_positive=only_positive,
-                  still_lin_speed=0.3, still_ang_speed=0.5, still_min_height=still_min_height)
+                  still_lin_speed=0.3, still_ang_speed=0.5)
     return step_state(n, **d), robot_consts(**c, nominal_height=0.32), p
 
 
@@ -119,13 +119,12 @@ def run_rewards(table, s, c, p, valid):
 DEFAULT_TABLE = rewards.table_for(RewardParams())  # the default readings
 
 
-@pytest.mark.parametrize(("only_positive", "posture_sigma", "table", "still_min_height"),
-                         [(0, 1.0, rewards.TERMS, 0.0), (1, 2.0, rewards.TERMS, 0.0), (0, 2.0, DEFAULT_TABLE, 0.0),
-                          (0, 2.0, DEFAULT_TABLE, 0.24)],
-                         ids=["literal", "literal-clipped", "defaults", "still-at-height"])
-def test_reward_terms_match_numpy(only_positive, posture_sigma, table, still_min_height):
+@pytest.mark.parametrize(("only_positive", "posture_sigma", "table"),
+                         [(0, 1.0, rewards.TERMS), (1, 2.0, rewards.TERMS), (0, 2.0, DEFAULT_TABLE)],
+                         ids=["literal", "literal-clipped", "defaults"])
+def test_reward_terms_match_numpy(only_positive, posture_sigma, table):
     n = 257
-    s, c, p = reward_inputs(n, posture_sigma, only_positive, table=table, still_min_height=still_min_height)
+    s, c, p = reward_inputs(n, posture_sigma, only_positive, table=table)
     valid = np.ones(n, dtype=np.int32)
     valid[5] = 0
     got, reward, sums = run_rewards(table, s, c, p, valid)
@@ -137,11 +136,6 @@ def test_reward_terms_match_numpy(only_positive, posture_sigma, table, still_min
     np.testing.assert_allclose(sums, ref, rtol=2e-4, atol=1e-6)  # the terms stay unclipped
     assert (ref.sum(1) < 0).sum() >= n // 4 and (ref.sum(1) > 0).sum() >= n // 10  # both signs occur
     # the gated posture term is really gated and really paid
-    still = got[:, rewards.REWARD_TERMS.index("stand_still")]
-    if still_min_height > 0.0:  # paid only from the success height up, and paid there
-        low = struct_numpy(s).stance_height < still_min_height
-        assert (still[low] == 0).all() and (still[~low] > 0).sum() >= 5
-        return
     for name in ("target_posture", "stand_still"):
         k = rewards.REWARD_TERMS.index(name)
         assert (got[:, k] > 0).sum() >= n // 10 and (got[:, k] == 0).sum() >= n // 3, name
