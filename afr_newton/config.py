@@ -336,7 +336,7 @@ class EnvCfg:
     # 2.4 x more (benchmarks/RESULTS.md, "Standing up").
     action_scale: float = 0.5
     # The pose the action is an offset from, q* = q_ref + s a (ours; the paper does not say): "q_stand" (the zero
-    # action holds the stand) or "q_init" (the folded start pose).
+    # action holds the stand), "q_init" (the folded start pose) or "current" (the joint angles at each policy step).
     action_reference: str = "q_stand"
     # Joint PD gains for every joint [N m / rad], [N m s / rad]; None keeps the robot's own (robots.py; the paper
     # gives none). Set for the training robot only: an evaluation on another robot uses that robot's gains.
@@ -378,8 +378,9 @@ class EnvCfg:
         if not -1.0 <= self.success.upright_gravity_z < 0.0:
             raise ValueError(f"SuccessCfg.upright_gravity_z must be in [-1, 0) (g_z of an upright base is -1), "
                              f"got {self.success.upright_gravity_z}")
-        if self.action_reference not in ("q_init", "q_stand"):
-            raise ValueError(f"EnvCfg.action_reference must be 'q_init' or 'q_stand', got {self.action_reference!r}")
+        if self.action_reference not in ("q_init", "q_stand", "current"):
+            raise ValueError("EnvCfg.action_reference must be 'q_init', 'q_stand' or 'current', "
+                             f"got {self.action_reference!r}")
         if self.history_length < 1:
             raise ValueError("EnvCfg.history_length must be >= 1")
         if self.action_scale <= 0.0:

@@ -174,7 +174,8 @@ class FallRecoveryEnv:
         arr = lambda v: wp.array(np.asarray(v, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
         self.q_init = arr(spec.q_init)
         self.q_stand = arr(spec.q_stand)
-        self.action_offset = self.q_stand if cfg.action_reference == "q_stand" else self.q_init  # q* = offset + s a
+        # q* = q_ref + s a: a fixed pose (q_stand, q_init), or the joint angles at each policy step ("current")
+        self.action_offset = self.q_init if cfg.action_reference == "q_init" else self.q_stand
         self.kp = arr(spec.kp)
         self.kd = arr(spec.kd)
         self.effort_limit = arr(spec.effort_limit)
@@ -192,6 +193,7 @@ class FallRecoveryEnv:
         # actions and torques
         self.actions_in = z(n, nj)
         self.actions = z(n, nj)
+        self.q_ref = wp.array(np.tile(self.action_offset.numpy(), (n, 1)), dtype=float, device=dev)
         self.actions_prev = z(n, nj)
         self.actions_prev2 = z(n, nj)
         self.torques = z(n, nj)
@@ -300,7 +302,7 @@ class FallRecoveryEnv:
             foot_contact=self.foot_contact, trunk_contact=self.trunk_contact, nonfinite=self.nonfinite,
             stance_height=self.stance_height, plane_cos=self.plane_cos)
         self.robot_consts = state.make_struct(
-            state.RobotConsts, q_init=self.q_init, action_offset=self.action_offset, q_stand=self.q_stand,
+            state.RobotConsts, q_init=self.q_init, q_stand=self.q_stand,
             q_lower=self.q_lower, q_upper=self.q_upper,
             soft_lower=self.soft_lower, soft_upper=self.soft_upper, qd_max=self.qd_max, kp=self.kp, kd=self.kd,
             effort_limit=self.effort_limit, nominal_height=spec.nominal_height)
@@ -425,8 +427,8 @@ class FallRecoveryEnv:
         n = self.num_envs
         for sub in range(cfg.decimation):
             self._launch(actuation.pd_control_kernel, (n, self.num_actions), [
-                self.state_0.joint_q, self.state_0.joint_qd, self.joint_map, self.robot_consts, self.actions,
-                cfg.action_scale, self.gain_factors, self.control.joint_f, self.torques,
+                self.state_0.joint_q, self.state_0.joint_qd, self.joint_map, self.robot_consts, self.q_ref,
+                self.actions, cfg.action_scale, self.gain_factors, self.control.joint_f, self.torques,
             ])
             if sub % cfg.contacts.collision_interval == 0:
                 sc.pipeline.collide(self.state_0, sc.contacts)
@@ -550,6 +552,10 @@ class FallRecoveryEnv:
         self._launch(actuation.process_actions_kernel, (n, self.num_actions), [
             self.actions_in, self.actions, self.actions_prev, self.actions_prev2, self.nonfinite_actions,
         ])
+        if cfg.action_reference == "current":
+            self._launch(actuation.hold_reference_kernel, (n, self.num_actions), [
+                self.state_0.joint_q, self.joint_map, self.robot_consts, self.q_ref,
+            ])
         self._physics()
         self._gather()
         self._observe(self.all_mask, 0)
@@ -744,9 +750,15 @@ class FallRecoveryEnv:
         return out
 
     def actions_for_pose(self, joint_pos) -> torch.Tensor:
-        """The raw action whose PD target is ``joint_pos`` (12, policy order) in every world."""
-        a = (np.asarray(joint_pos, dtype=np.float32) - self.action_offset.numpy()) / self.cfg.action_scale
-        return torch.as_tensor(np.tile(a, (self.num_envs, 1)), device=self.torch_device)
+        """The raw action whose PD target is ``joint_pos`` (12, policy order) in every world; with the "current"
+        reference it holds for the next step only (call it again each step)."""
+        ref = self.action_offset.numpy()
+        if self.cfg.action_reference == "current":
+            q = self.state_0.joint_q.numpy().reshape(self.num_envs, self.scene.coord_stride)
+            ref = q[:, self.scene.policy_to_coord]
+        a = (np.asarray(joint_pos, dtype=np.float32) - ref) / self.cfg.action_scale
+        a = np.ascontiguousarray(np.broadcast_to(a, (self.num_envs, self.num_actions)), dtype=np.float32)
+        return torch.as_tensor(a, device=self.torch_device)
 
     # checkpointing ---------------------------------------------------------------------------------
     _STATE_ARRAYS = (

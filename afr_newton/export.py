@@ -73,7 +73,9 @@ def deployment_spec(cfg, spec: RobotSpec) -> dict:
         "q_init": list(spec.q_init),
         "q_stand": list(spec.q_stand),
         "action": {
-            "target": f"q_target = {env.action_reference} + action_scale * action",
+            "target": ("q_target = q + action_scale * action, q the joint angles measured at the policy step"
+                       if env.action_reference == "current" else
+                       f"q_target = {env.action_reference} + action_scale * action"),
             "reference": env.action_reference,
             "action_scale": env.action_scale,
             "pd": "tau = kp * (q_target - q) - kd * qd, clipped to +-effort_limit, at every sim step",

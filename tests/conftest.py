@@ -12,8 +12,9 @@ from afr_newton.config import EnvCfg, Range, ResetCfg, TerrainCfg, randomization
 
 
 def flat_cfg(num_envs: int, **kw) -> EnvCfg:
-    """Flat ground, the paper's supine starts (training's default starts at any tilt)."""
-    cfg = EnvCfg(num_envs=num_envs, device="cpu", use_cuda_graph=False)
+    """Flat ground, the paper's supine starts (training's default starts at any tilt). The action holds a fixed
+    pose (q_stand reference), so a scripted action from ``actions_for_pose`` can be reused step after step."""
+    cfg = EnvCfg(num_envs=num_envs, device="cpu", use_cuda_graph=False, action_reference="q_stand")
     cfg.terrain = TerrainCfg(types=("flat",), num_levels=1)
     cfg.reset = ResetCfg()
     for k, v in kw.items():

@@ -55,6 +55,31 @@ def test_upright_at_rest_frames_and_shapes(stand_env):
     assert torch.all((fz > 0.5 * weight) & (fz < 2.0 * weight))
 
 
+def test_current_action_reference_aims_from_the_present_joint_angles():
+    """With action_reference "current" (q* = q_t + s a), re-aiming at q_stand each step drives the robot as the
+    fixed q_stand reference does with a zero action; a zero action aims where the joints already are, so the
+    stand sinks under its own weight."""
+    from afr_newton.env import FallRecoveryEnv
+
+    def run(reference, aim):
+        cfg = flat_cfg(2, spawn_upright=True, action_reference=reference)
+        cfg.randomization = randomization_preset("none")
+        cfg.reset = dataclasses.replace(cfg.reset, max_drop=0.0)
+        env = FallRecoveryEnv(cfg)
+        env.reset()
+        q0 = env.q.numpy().copy()
+        for _ in range(25):
+            env.step(env.actions_for_pose(env.spec.q_stand) if aim else torch.zeros(2, 12))
+        return q0, env.q.numpy().copy(), env.base_height.numpy().copy()
+
+    _, q_fixed, h_fixed = run("q_stand", aim=True)
+    _, q_cur, h_cur = run("current", aim=True)
+    np.testing.assert_allclose(q_cur, q_fixed, atol=2e-3)
+    np.testing.assert_allclose(h_cur, h_fixed, atol=1e-3)
+    _, _, h_limp = run("current", aim=False)
+    assert np.all(h_limp < h_fixed - 0.02)
+
+
 def test_supine_reset_is_upside_down_and_near_the_ground(dr_env):
     obs, critic = dr_env.reset()
     gz = obs[:, 5].numpy()

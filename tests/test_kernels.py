@@ -281,18 +281,36 @@ def test_pd_control_matches_numpy_and_clips():
     tq = wp.zeros((n, nj), dtype=float, device=DEV)
     joints = struct_of(state.JointMap, policy_to_coord=p2c, policy_to_dof=p2d, coord_stride=cs, dof_stride=ds)
     q_init = RNG.normal(size=nj).astype(np.float32)  # not the action's offset here
-    robot = robot_consts(q_init=q_init, action_offset=q0, kp=kp, kd=kd, effort_limit=eff)
+    robot = robot_consts(q_init=q_init, kp=kp, kd=kd, effort_limit=eff)
+    q_ref = np.tile(q0, (n, 1)) + RNG.normal(size=(n, nj)).astype(np.float32)  # one reference per world
     wp.launch(actuation.pd_control_kernel, dim=(n, nj),
-              inputs=[wpa(joint_q), wpa(joint_qd), joints, robot, wpa(act), 0.5, wpa(gains), jf, tq], device=DEV)
+              inputs=[wpa(joint_q), wpa(joint_qd), joints, robot, wpa(q_ref), wpa(act), 0.5, wpa(gains), jf, tq],
+              device=DEV)
     qv = joint_q.reshape(n, cs)[:, p2c]
     qdv = joint_qd.reshape(n, ds)[:, p2d]
     leg = np.arange(nj) // 3
-    tau = gains[:, 3 * leg + 2] * (kp * gains[:, 3 * leg] * (q0 + 0.5 * act - qv) - kd * gains[:, 3 * leg + 1] * qdv)
+    tau = gains[:, 3 * leg + 2] * (kp * gains[:, 3 * leg] * (q_ref + 0.5 * act - qv) - kd * gains[:, 3 * leg + 1] * qdv)
     tau = np.clip(tau, -eff, eff)
     np.testing.assert_allclose(tq.numpy(), tau, rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(jf.numpy().reshape(n, ds)[:, p2d], tau, rtol=1e-5, atol=1e-4)
     assert np.all(jf.numpy().reshape(n, ds)[:, :6] == 0.0)
     assert np.any(np.abs(tau) == eff)  # clipping was exercised
+
+
+def test_hold_reference_takes_the_current_joint_angles():
+    n, cs = 3, 19
+    joint_q = RNG.normal(size=n * cs).astype(np.float32)
+    joint_q[cs + 9] = np.nan  # world 1's joint at coordinate 9 reads as q_init
+    p2c = (np.arange(12) + 7).astype(np.int32)[::-1].copy()
+    joints = struct_of(state.JointMap, policy_to_coord=p2c, policy_to_dof=p2c - 1, coord_stride=cs, dof_stride=cs - 1)
+    q_init = RNG.normal(size=12).astype(np.float32)
+    q_ref = wp.zeros((n, 12), dtype=float, device=DEV)
+    wp.launch(actuation.hold_reference_kernel, dim=(n, 12), inputs=[wpa(joint_q), joints,
+              robot_consts(q_init=q_init), q_ref], device=DEV)
+    expect = joint_q.reshape(n, cs)[:, p2c]
+    j = int(np.where(p2c == 9)[0][0])
+    expect[1, j] = q_init[j]
+    np.testing.assert_allclose(q_ref.numpy(), expect)
 
 
 def test_process_actions_zeroes_and_counts_nonfinite():

@@ -27,6 +27,7 @@ def settled_rewards(overrides=(), noise: float = 0.1) -> tuple[np.ndarray, np.nd
         apply_override(cfg, s)
     e = cfg.env
     e.num_envs, e.device, e.spawn_upright = 2 * len(FRACTIONS), "cpu", True
+    e.action_reference = "q_stand"  # a fixed reference: the scripted PD targets below are set once per fraction
     e.terrain, e.randomization = TerrainCfg(types=("flat",)), randomization_preset("none")
     e.episode_length = e.success.hold_steps = 10_000  # no episode ends while we measure
     env = FallRecoveryEnv(e)

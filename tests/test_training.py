@@ -362,6 +362,18 @@ def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
     assert spec["history"]["length"] == 5 and "oldest first" in spec["history"]["frame_order"]
 
 
+def test_export_states_the_action_reference():
+    from afr_newton.export import deployment_spec
+    from afr_newton.robots import get_robot
+
+    cfg = TrainCfg()
+    cfg.env.action_reference = "current"
+    action = deployment_spec(cfg, get_robot("go1"))["action"]
+    assert action["reference"] == "current" and action["target"].startswith("q_target = q + action_scale * action")
+    cfg.env.action_reference = "q_init"
+    assert deployment_spec(cfg, get_robot("go1"))["action"]["target"] == "q_target = q_init + action_scale * action"
+
+
 def test_rsl_rl_ppo_runs_on_our_env(small_env):
     pytest.importorskip("rsl_rl")
     from rsl_rl.runners import OnPolicyRunner as RslRunner

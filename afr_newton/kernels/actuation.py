@@ -26,6 +26,23 @@ def process_actions_kernel(
     actions[w, j] = a
 
 
+@wp.kernel
+def hold_reference_kernel(
+    joint_q: wp.array[float],
+    joints: JointMap,
+    robot: RobotConsts,
+    # outputs
+    q_ref: wp.array2d[float],
+):
+    """Action reference "current": q_ref[w] <- the joint angles at the start of the policy step, so that
+    q* = q_t + s a for the whole step. A non-finite angle reads as q_init."""
+    w, j = wp.tid()
+    qv = joint_q[w * joints.coord_stride + joints.policy_to_coord[j]]
+    if not wp.isfinite(qv):
+        qv = robot.q_init[j]
+    q_ref[w, j] = qv
+
+
 @wp.func
 def pd_torque(
     q_target: float, q: float, qd: float, kp: float, kd: float, strength: float, effort_limit: float
@@ -41,6 +58,7 @@ def pd_control_kernel(
     joint_qd: wp.array[float],
     joints: JointMap,
     robot: RobotConsts,
+    q_ref: wp.array2d[float],
     actions: wp.array2d[float],
     action_scale: float,
     gain_factors: wp.array2d[float],
@@ -48,8 +66,8 @@ def pd_control_kernel(
     joint_f: wp.array[float],
     torques: wp.array2d[float],
 ):
-    """One substep of the joint PD loop. q* = q_ref + s a (``robot.action_offset``). ``gain_factors[w]`` holds per leg
-    (kp factor, kd factor, motor strength), 3 x 4 legs = the K_PD part of eta. Writes the generalized
+    """One substep of the joint PD loop. q* = q_ref[w] + s a (q_ref: EnvCfg.action_reference). ``gain_factors[w]``
+    holds per leg (kp factor, kd factor, motor strength), 3 x 4 legs = the K_PD part of eta. Writes the generalized
     joint forces Newton applies and the applied torques (for rewards and torque plots)."""
     w, j = wp.tid()
     leg = j // 3
@@ -59,7 +77,7 @@ def pd_control_kernel(
     if not (wp.isfinite(qv) and wp.isfinite(qdv)):
         qv = robot.q_init[j]
         qdv = 0.0
-    q_target = robot.action_offset[j] + action_scale * actions[w, j]
+    q_target = q_ref[w, j] + action_scale * actions[w, j]
     tau = pd_torque(
         q_target, qv, qdv,
         robot.kp[j] * gain_factors[w, 3 * leg + 0],

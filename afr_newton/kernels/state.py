@@ -41,7 +41,6 @@ class RobotConsts:
     """Per-joint constants of the robot (its RobotSpec), policy joint order."""
 
     q_init: wp.array[float]  # folded start pose, the observation's joint offset [rad]
-    action_offset: wp.array[float]  # q_ref of q* = q_ref + s a: q_init or q_stand (EnvCfg.action_reference) [rad]
     q_stand: wp.array[float]  # standing pose [rad]
     q_lower: wp.array[float]  # URDF position limits [rad]
     q_upper: wp.array[float]
