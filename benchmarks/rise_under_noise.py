@@ -2,7 +2,8 @@
 
 From the paper's supine starts on flat ground, a policy acts with its mean action for ``--switch`` steps (it rolls
 over and settles). Then, for ``--hold`` more steps, one copy of the worlds goes on with the policy's mean action
-and another takes the zero action (PD target = the action's reference, q_stand by default: the stand). Both add
+and another aims the PD target at the stand q_stand (``actions_for_pose``: the zero action under the default
+q_stand reference, re-aimed each step under the "current" one). Both add
 ``--noise`` x the policy's own std of white noise, the exploration of training. Prints, per arm, the successes
 after the switch, the policy's mean std in the states visited and the reward per step (weighted, not scaled by
 dt, penalty curriculum at 1) over the last ``--hold`` - 50 steps of the worlds still in their first episode.
@@ -30,7 +31,7 @@ from afr_newton.export import load_policy  # noqa: E402
 
 
 def run_arm(ac, cfg, arm: str, args) -> dict:
-    """One arm ("policy" or "zero") from the same supine starts; its successes, std and reward per step."""
+    """One arm ("policy" or "stand") from the same supine starts; its successes, std and reward per step."""
     torch.manual_seed(args.seed)
     ec = evaluation_env_cfg(cfg.env, terrains=("flat",), episodes=args.num_envs, device="cpu")
     ec.reward_params.penalty_curriculum_start = 1.0
@@ -45,7 +46,7 @@ def run_arm(ac, cfg, arm: str, args) -> dict:
         for t in range(args.switch + args.hold):
             dist = ac.distribution(hist)
             after = t >= args.switch
-            a = torch.zeros_like(dist.mean) if after and arm == "zero" else dist.mean
+            a = env.actions_for_pose(env.spec.q_stand) if after and arm == "stand" else dist.mean
             if after:
                 a = a + args.noise * dist.stddev * torch.randn_like(a)
             _, _, _, done, info = env.step(a)
@@ -71,18 +72,18 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
     ac, cfg = load_policy(args.policy, device="cpu")
-    arms = {arm: run_arm(ac, cfg, arm, args) for arm in ("policy", "zero")}
+    arms = {arm: run_arm(ac, cfg, arm, args) for arm in ("policy", "stand")}
     print(f"{args.policy}: {args.num_envs} supine starts, flat; the arms part at step {args.switch}; noise "
           f"{args.noise} x the policy's std; reward per step over the last {args.hold - 50} steps")
-    print("| | policy's mean action | zero action (PD target " + cfg.env.action_reference + ") |\n|---|---|---|")
-    print(f"| successes after the switch | {arms['policy']['successes']} | {arms['zero']['successes']} |")
-    print(f"| policy std in the states visited | {arms['policy']['std']:.3f} | {arms['zero']['std']:.3f} |")
-    print(f"| (world, step) samples | {arms['policy']['samples']} | {arms['zero']['samples']} |")
+    print(f"| | policy's mean action | PD target q_stand ({cfg.env.action_reference} reference) |\n|---|---|---|")
+    print(f"| successes after the switch | {arms['policy']['successes']} | {arms['stand']['successes']} |")
+    print(f"| policy std in the states visited | {arms['policy']['std']:.3f} | {arms['stand']['std']:.3f} |")
+    print(f"| (world, step) samples | {arms['policy']['samples']} | {arms['stand']['samples']} |")
     for k, name in enumerate(arms["policy"]["names"]):
-        a, b = arms["policy"]["terms"][k], arms["zero"]["terms"][k]
+        a, b = arms["policy"]["terms"][k], arms["stand"]["terms"][k]
         if max(abs(a), abs(b)) >= 0.01:
             print(f"| {name} | {a:+.2f} | {b:+.2f} |")
-    print(f"| **total** | **{arms['policy']['terms'].sum():+.2f}** | **{arms['zero']['terms'].sum():+.2f}** |")
+    print(f"| **total** | **{arms['policy']['terms'].sum():+.2f}** | **{arms['stand']['terms'].sum():+.2f}** |")
 
 
 if __name__ == "__main__":
