@@ -67,16 +67,15 @@ def test_current_action_reference_aims_from_the_present_joint_angles():
         cfg.reset = dataclasses.replace(cfg.reset, max_drop=0.0)
         env = FallRecoveryEnv(cfg)
         env.reset()
-        q0 = env.q.numpy().copy()
         for _ in range(25):
             env.step(env.actions_for_pose(env.spec.q_stand) if aim else torch.zeros(2, 12))
-        return q0, env.q.numpy().copy(), env.base_height.numpy().copy()
+        return env.q.numpy().copy(), env.base_height.numpy().copy()
 
-    _, q_fixed, h_fixed = run("q_stand", aim=True)
-    _, q_cur, h_cur = run("current", aim=True)
+    q_fixed, h_fixed = run("q_stand", aim=True)
+    q_cur, h_cur = run("current", aim=True)
     np.testing.assert_allclose(q_cur, q_fixed, atol=2e-3)
     np.testing.assert_allclose(h_cur, h_fixed, atol=1e-3)
-    _, _, h_limp = run("current", aim=False)
+    _, h_limp = run("current", aim=False)
     assert np.all(h_limp < h_fixed - 0.02)
 
 
