@@ -82,6 +82,9 @@ class RewardParams:
     joint_velocity_excess_clip: float = 1.0  # soft_limit Angular Velocity Limit's per-joint clip [rad/s]; ours
     soft_position_fraction: float = 0.95  # Position Limits' soft range, x the URDF range [1]; ours (legged_gym)
     scale_by_dt: bool = True  # multiply every weighted term by the policy dt; legged_gym's convention
+    # stand_still pays only from the success rule's height (SuccessCfg.min_height_fraction) up, so that a still
+    # crouch is not an end in itself (MuJoCo Playground's getup pays stillness only at height); ours
+    stand_still_at_height: bool = True
     only_positive_rewards: bool = False  # clip each step's total at 0 (terms stay unclipped); legged_gym option
     contact_force_threshold: float = 1.0  # force above which a foot or the trunk is in contact [N]; ours
     penalty_curriculum_start: float = 0.1  # k_c at iteration 0 [1]; ours (Hwangbo et al. 2019's k_c)
@@ -281,6 +284,9 @@ class ResetCfg:
     joint_noise: float = 0.3  # rad, uniform around q_init, clipped to the joint limits
     max_drop: float = 0.05  # m: lowest point of the robot within this height above the terrain
     spawn_xy_jitter: float = 0.1  # m around the chosen spawn point
+    # Fraction of starts that stand level in q_stand instead (ours; MuJoCo Playground's Go1 getup starts 40 %
+    # standing), so the learner sees the pose it is paid for. 0 is the paper's all-fallen starts.
+    standing_fraction: float = 0.0
 
 
 @dataclass
@@ -335,9 +341,10 @@ class EnvCfg:
     # iterations (std 0.5) a stand held at s = 1 topples and pays less than lying on the belly; at 0.5 it pays
     # 2.4 x more (benchmarks/RESULTS.md, "Standing up").
     action_scale: float = 0.5
-    # The pose the action is an offset from, q* = q_ref + s a (ours; the paper does not say): "q_stand" (the zero
-    # action holds the stand), "q_init" (the folded start pose) or "current" (the joint angles at each policy step).
-    action_reference: str = "q_stand"
+    # The pose the action is an offset from, q* = q_ref + s a (ours; the paper does not say): "current" (the joint
+    # angles at each policy step, MuJoCo Playground's getup), "q_stand" (the zero action holds the stand) or
+    # "q_init" (the folded start pose). "current" rolls over from supine on every seed (benchmarks/RESULTS.md).
+    action_reference: str = "current"
     # Joint PD gains for every joint [N m / rad], [N m s / rad]; None keeps the robot's own (robots.py; the paper
     # gives none). Set for the training robot only: an evaluation on another robot uses that robot's gains.
     kp: float | None = None
@@ -352,9 +359,9 @@ class EnvCfg:
     terrain: TerrainCfg = field(default_factory=TerrainCfg)
     obs_scales: ObsScales = field(default_factory=ObsScales)
     success: SuccessCfg = field(default_factory=SuccessCfg)
-    # Training starts at any tilt (ours: random falls, upright starts included; ResetCfg() is the paper's
-    # supine start, which evaluation always uses).
-    reset: ResetCfg = field(default_factory=lambda: ResetCfg(max_tilt_deg=180.0))
+    # Training starts (ours): 40 % standing level in q_stand, the rest fallen at any tilt; ResetCfg() is the
+    # paper's supine start, which evaluation always uses.
+    reset: ResetCfg = field(default_factory=lambda: ResetCfg(max_tilt_deg=180.0, standing_fraction=0.4))
     contacts: ContactCfg = field(default_factory=ContactCfg)
     solver: SolverCfg = field(default_factory=SolverCfg)
     # Start level and in the stand pose instead of supine (tests of the success logic, play).
@@ -385,6 +392,8 @@ class EnvCfg:
             raise ValueError("EnvCfg.history_length must be >= 1")
         if self.action_scale <= 0.0:
             raise ValueError("EnvCfg.action_scale must be > 0")
+        if not 0.0 <= self.reset.standing_fraction <= 1.0:
+            raise ValueError(f"ResetCfg.standing_fraction must be in [0, 1], got {self.reset.standing_fraction}")
         rp = self.reward_params
         if rp.upright_epsilon <= 0.0 or rp.target_height_sigma <= 0.0 or rp.target_posture_sigma <= 0.0:
             raise ValueError("RewardParams.upright_epsilon, target_height_sigma and target_posture_sigma must be > 0")

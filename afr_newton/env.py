@@ -323,7 +323,8 @@ class FallRecoveryEnv:
             joint_velocity_soft_fraction=rp.joint_velocity_soft_fraction,
             joint_velocity_excess_clip=rp.joint_velocity_excess_clip, dt=cfg.policy_dt,
             scale=cfg.policy_dt if rp.scale_by_dt else 1.0, only_positive=int(rp.only_positive_rewards),
-            still_lin_speed=sr.max_lin_speed, still_ang_speed=sr.max_ang_speed)
+            still_lin_speed=sr.max_lin_speed, still_ang_speed=sr.max_ang_speed,
+            still_min_height=sr.min_height_fraction * spec.nominal_height if rp.stand_still_at_height else 0.0)
         self.termination_params = state.make_struct(
             terminations.TerminationParams, max_gravity_z=sr.max_gravity_z,
             min_height=sr.min_height_fraction * spec.nominal_height, min_feet=sr.min_feet_in_contact,
@@ -331,7 +332,8 @@ class FallRecoveryEnv:
             episode_length=cfg.episode_length, policy_dt=cfg.policy_dt)
         self.pose_params = state.make_struct(
             resets.PoseParams, joint_noise=r.joint_noise, max_tilt=math.radians(r.max_tilt_deg),
-            xy_jitter=r.spawn_xy_jitter, spawn_upright=int(cfg.spawn_upright))
+            xy_jitter=r.spawn_xy_jitter, spawn_upright=int(cfg.spawn_upright),
+            standing_fraction=r.standing_fraction)
         self.nominal_bodies = state.make_struct(
             randomization.NominalBodies, group=self.body_group, mass=self.nominal_body_mass,
             inertia=self.nominal_body_inertia, com=self.nominal_body_com)

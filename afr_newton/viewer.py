@@ -27,7 +27,8 @@ def view(checkpoint, *, terrain=("all",), num_envs: int = 16, robot: str | None 
 
     ac, cfg = load_policy(checkpoint, device=device)
     env_cfg = dataclasses.replace(cfg.env, num_envs=num_envs, device=device, seed=seed, use_cuda_graph=True,
-                                  randomization=randomization_preset("payload"))
+                                  randomization=randomization_preset("payload"),
+                                  reset=dataclasses.replace(cfg.env.reset, standing_fraction=0.0))  # falls only
     if robot is not None:
         env_cfg.robot = robot
     # global terrain shapes: the viewer draws the model's shapes, and so the whole grid (a few worlds

@@ -93,6 +93,21 @@ def test_supine_reset_is_upside_down_and_near_the_ground(dr_env):
     assert np.all(dr_env.lowest_clearance() < 0.02)  # settled on the ground, not floating
 
 
+def test_a_standing_fraction_of_starts_stand_level_in_q_stand_the_rest_lie_supine():
+    from afr_newton.config import ResetCfg
+
+    env = FallRecoveryEnv(flat_cfg(64, reset=ResetCfg(standing_fraction=0.5)))
+    obs, _ = env.reset()
+    gz = obs[:, 5].numpy()
+    standing = gz < -0.99
+    assert 16 <= standing.sum() <= 48  # about half of 64 (binomial, p = 0.5)
+    assert np.all(gz[~standing] > math.cos(math.radians(30.0)) - 1e-3)  # the others: the paper's supine starts
+    np.testing.assert_allclose(env.q.numpy()[standing], np.tile(env.spec.q_stand, (int(standing.sum()), 1)),
+                               atol=1e-5)
+    with pytest.raises(ValueError, match="standing_fraction"):
+        EnvCfg(reset=ResetCfg(standing_fraction=1.5)).validate()
+
+
 # ------------------------------------------------------------------------------------------------
 # success detection
 # ------------------------------------------------------------------------------------------------

@@ -36,10 +36,10 @@ def test_a_policy_that_is_none_of_them_says_what_is_accepted(tmp_path, monkeypat
 
 
 def test_the_shipped_go1_flat_stands_a_go1_up_from_supine():
-    """assets/policies/go1_flat (25 % of 64 supine starts in benchmarks/RESULTS.md): at least 5 of 64 evaluation
-    episodes on flat ground succeed under the success rule (fewer has probability ~1e-4 at 25 %)."""
+    """assets/policies/go1_flat (98 % of 64 supine starts in benchmarks/RESULTS.md): at least 12 of 16 evaluation
+    episodes on flat ground succeed under the success rule (fewer has probability ~1e-5 at 98 %)."""
     from afr_newton.evaluate import evaluate_checkpoint
 
     assert "go1_flat" in policies.shipped_policies()
-    row = evaluate_checkpoint("go1_flat", terrains=("flat",), episodes=64, device="cpu").rows[0]
-    assert row.successes >= 5 and all(0.0 < t < 7.0 for t in row.recovery_times)
+    row = evaluate_checkpoint("go1_flat", terrains=("flat",), episodes=16, device="cpu").rows[0]
+    assert row.successes >= 12 and all(0.0 < t < 7.0 for t in row.recovery_times)

@@ -2,9 +2,10 @@
 q_init + f (q_stand - q_init) for f = 0, 0.2, ..., 1 on flat ground, the per-step reward measured once the
 robot has settled (Table I's full weights, no penalty curriculum).
 
-The defaults must pay a gradient the whole way (each fifth of the path adds at least 10 % of the gain from
-crouch to stand) and keep the stand above the crouch under 0.1 rad of white PD-target noise; the paper's
-literal readings do not (their posture and height terms are flat away from the stand)."""
+Table I's terms under the default readings must pay a gradient the whole way (each fifth of the path adds at
+least 10 % of the gain from crouch to stand; the paper's literal readings do not, their posture and height terms
+are flat away from the stand); the default total, with our Stand Still paid only from the success height up,
+must rise on every fifth and keep the stand above the crouch under 0.1 rad of white PD-target noise."""
 
 import numpy as np
 import pytest
@@ -64,10 +65,18 @@ def default_path():
     return settled_rewards()
 
 
-def test_the_default_readings_pay_the_whole_way_up(default_path):
-    clean, noisy = default_path
+def test_the_default_readings_of_table_one_pay_the_whole_way_up():
+    """Table I's terms under the default readings (our Stand Still, paid only from the success height up, left
+    out): each fifth of the path adds at least 10 % of the gain."""
+    clean, _ = settled_rewards(("env.rewards.stand_still=0",))
     shares = fifth_shares(clean)
     assert clean[-1] > clean[0] and (shares >= 0.10).all(), f"shares of the gain per fifth: {np.round(shares, 3)}"
+
+
+def test_the_default_reward_rises_every_fifth_and_the_stand_outranks_the_crouch_under_noise(default_path):
+    clean, noisy = default_path
+    shares = fifth_shares(clean)
+    assert clean[-1] > clean[0] and (shares > 0.0).all(), f"shares of the gain per fifth: {np.round(shares, 3)}"
     crouch = int(np.argmin(np.abs(FRACTIONS - 0.6)))
     assert noisy[-1] > noisy[crouch], f"under PD noise the stand pays {noisy[-1]:.2f}, the crouch {noisy[crouch]:.2f}"
 

@@ -355,7 +355,7 @@ def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
         torch.testing.assert_close(ts_masses, ac.estimate_masses(x).detach(), rtol=1e-5, atol=1e-5)
     spec = json.loads((tmp_path / "export" / "policy.json").read_text())
     assert spec["joint_names"][0] == "FR_hip_joint" and len(spec["joint_names"]) == 12
-    assert spec["action"]["reference"] == cfg.env.action_reference == "q_stand"
+    assert spec["action"]["reference"] == cfg.env.action_reference == "current"
     assert (spec["action"]["action_scale"] == cfg.env.action_scale == 0.5
             and spec["timing"]["control_dt"] == pytest.approx(0.02))
     assert sum(part["size"] for part in spec["observation"]["layout"]) == 42
@@ -367,8 +367,7 @@ def test_export_states_the_action_reference():
     from afr_newton.robots import get_robot
 
     cfg = TrainCfg()
-    cfg.env.action_reference = "current"
-    action = deployment_spec(cfg, get_robot("go1"))["action"]
+    action = deployment_spec(cfg, get_robot("go1"))["action"]  # the default
     assert action["reference"] == "current" and action["target"].startswith("q_target = q + action_scale * action")
     cfg.env.action_reference = "q_init"
     assert deployment_spec(cfg, get_robot("go1"))["action"]["target"] == "q_target = q_init + action_scale * action"

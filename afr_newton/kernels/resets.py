@@ -19,6 +19,7 @@ class PoseParams:
     max_tilt: float  # tilt of the upside-down base away from exactly supine, up to [rad]
     xy_jitter: float  # around the chosen spawn point [m]
     spawn_upright: int  # != 0: level, in q_stand (tests and play)
+    standing_fraction: float  # probability that a start is level, in q_stand, as with spawn_upright
 
 
 @wp.kernel
@@ -77,11 +78,14 @@ def sample_pose_kernel(
     [rad] about a random horizontal axis, random yaw; joints uniform within +-``pose.joint_noise`` of
     q_init, clipped to the limits; zero velocity. Placed 1 m above a random spawn point of the world's
     tile; ``drop_to_terrain_kernel`` then lowers it. With ``pose.spawn_upright`` the robot starts level in
-    the pose q_stand instead (tests and play)."""
+    the pose q_stand instead (tests and play), and so does a start drawn with probability
+    ``pose.standing_fraction``."""
     w = wp.tid()
     if mask[w] == 0:
         return
     rng = wp.rand_init(seed + 7919 * episode_index[w], 2 * w + 1000003)
+    stand_rng = wp.rand_init(seed + 7919 * episode_index[w], 2 * w + 3000017)  # the fallen draws stay as they were
+    standing = pose.spawn_upright != 0 or wp.randf(stand_rng) < pose.standing_fraction
     npts = spawn_points.shape[2]
     k = wp.min(wp.int32(wp.randf(rng) * float(npts)), npts - 1)
     p = spawn_points[levels[w], types[w], k]
@@ -94,7 +98,7 @@ def sample_pose_kernel(
     q_tilt = wp.quat_from_axis_angle(wp.vec3(wp.cos(axis_angle), wp.sin(axis_angle), 0.0), tilt)
     q_flip = wp.quat_from_axis_angle(wp.vec3(1.0, 0.0, 0.0), wp.pi)
     rot = q_yaw * q_tilt * q_flip
-    if pose.spawn_upright != 0:
+    if standing:
         rot = q_yaw
     c0 = w * joints.coord_stride
     d0 = w * joints.dof_stride
@@ -110,7 +114,7 @@ def sample_pose_kernel(
     for j in range(robot.q_init.shape[0]):
         u = 2.0 * wp.randf(rng) - 1.0
         qj = robot.q_init[j] + pose.joint_noise * u
-        if pose.spawn_upright != 0:
+        if standing:
             qj = robot.q_stand[j]
         joint_q[c0 + joints.policy_to_coord[j]] = wp.clamp(qj, robot.q_lower[j], robot.q_upper[j])
         joint_qd[d0 + joints.policy_to_dof[j]] = 0.0

@@ -46,6 +46,7 @@ class RewardCoeffs:
     only_positive: int  # != 0: the total is clipped at zero
     still_lin_speed: float  # stand_still's speed scale [m/s] (SuccessCfg.max_lin_speed)
     still_ang_speed: float  # stand_still's angular speed scale [rad/s] (SuccessCfg.max_ang_speed)
+    still_min_height: float  # stand_still pays only from this stance height up [m] (0: at any height)
 
 
 @wp.func
@@ -210,11 +211,13 @@ def angular_velocity_limit_norm(s: StepState, c: RobotConsts, p: RewardCoeffs, w
 
 @wp.func
 def stand_still(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
-    """clip(h / h_target, 0, 1) exp(-(|v| / v_s)^2 - (|omega| / w_s)^2) while upright, on four feet and with the
-    trunk free, else 0: the stillness the success rule asks for, paid more the taller the stance."""
+    """clip(h / h_target, 0, 1) exp(-(|v| / v_s)^2 - (|omega| / w_s)^2) while upright, on four feet, trunk free
+    and h >= still_min_height, else 0: the stillness the success rule asks for, paid more the taller the stance."""
     if not upright_gate(s.gravity_b[w], p.upright_epsilon):
         return 0.0
     if feet_in_contact(s.foot_contact, w) < 4.0 or s.trunk_contact[w] >= 0.5:
+        return 0.0
+    if s.stance_height[w] < p.still_min_height:
         return 0.0
     a = wp.length(s.base_lin_vel[w]) / p.still_lin_speed
     b = wp.length(s.base_ang_vel[w]) / p.still_ang_speed
@@ -256,6 +259,7 @@ def _height_ramp_np(s, c):
 
 def _stand_still_np(s, c, p):
     ok = _gate_np(s, p) & (s.foot_contact.sum(1) >= 4) & (s.trunk_contact < 0.5)
+    ok &= s.stance_height >= p.still_min_height
     a = np.linalg.norm(s.base_lin_vel, axis=1) / p.still_lin_speed
     b = np.linalg.norm(s.base_ang_vel, axis=1) / p.still_ang_speed
     return np.where(ok, _height_ramp_np(s, c) * np.exp(-a * a - b * b), 0.0)
