@@ -355,7 +355,8 @@ def test_each_variant_trains_and_exports(variant, small_env, tmp_path):
         torch.testing.assert_close(ts_masses, ac.estimate_masses(x).detach(), rtol=1e-5, atol=1e-5)
     spec = json.loads((tmp_path / "export" / "policy.json").read_text())
     assert spec["joint_names"][0] == "FR_hip_joint" and len(spec["joint_names"]) == 12
-    assert spec["action"]["reference"] == cfg.env.action_reference == "current"
+    # the small env keeps conftest.flat_cfg's fixed reference
+    assert spec["action"]["reference"] == cfg.env.action_reference == "q_stand"
     assert (spec["action"]["action_scale"] == cfg.env.action_scale == 0.5
             and spec["timing"]["control_dt"] == pytest.approx(0.02))
     assert sum(part["size"] for part in spec["observation"]["layout"]) == 42
