@@ -317,6 +317,7 @@ class FallRecoveryEnv:
         self.obs_scales = state.make_struct(
             observations.ObservationScales, ang_vel=o.ang_vel, gravity=o.gravity, dof_pos=o.dof_pos,
             dof_vel=o.dof_vel, action=o.action)
+        success_height = sr.min_height_fraction * spec.nominal_height  # [m], the success rule's minimum stance
         self.reward_coeffs = state.make_struct(
             rewards.RewardCoeffs, weights=self.reward_weights, upright_epsilon=rp.upright_epsilon,
             target_height_sigma=rp.target_height_sigma, target_posture_sigma=rp.target_posture_sigma,
@@ -324,10 +325,10 @@ class FallRecoveryEnv:
             joint_velocity_excess_clip=rp.joint_velocity_excess_clip, dt=cfg.policy_dt,
             scale=cfg.policy_dt if rp.scale_by_dt else 1.0, only_positive=int(rp.only_positive_rewards),
             still_lin_speed=sr.max_lin_speed, still_ang_speed=sr.max_ang_speed,
-            still_min_height=sr.min_height_fraction * spec.nominal_height if rp.stand_still_at_height else 0.0)
+            still_min_height=success_height if rp.stand_still_at_height else 0.0)
         self.termination_params = state.make_struct(
             terminations.TerminationParams, max_gravity_z=sr.max_gravity_z,
-            min_height=sr.min_height_fraction * spec.nominal_height, min_feet=sr.min_feet_in_contact,
+            min_height=success_height, min_feet=sr.min_feet_in_contact,
             max_lin_speed=sr.max_lin_speed, max_ang_speed=sr.max_ang_speed, hold_steps=sr.hold_steps,
             episode_length=cfg.episode_length, policy_dt=cfg.policy_dt)
         self.pose_params = state.make_struct(
