@@ -82,10 +82,9 @@ class RewardParams:
     joint_velocity_excess_clip: float = 1.0  # soft_limit Angular Velocity Limit's per-joint clip [rad/s]; ours
     soft_position_fraction: float = 0.95  # Position Limits' soft range, x the URDF range [1]; ours (legged_gym)
     scale_by_dt: bool = True  # multiply every weighted term by the policy dt; legged_gym's convention
-    # stand_still's height gate opens at this x nominal height and is fully open at the success rule's
-    # (SuccessCfg.min_height_fraction), so that a still crouch is not an end in itself (MuJoCo Playground's getup
-    # pays stillness only at height); >= that fraction is a step there, 0 pays at any height; ours
-    stand_still_onset_fraction: float = 0.75
+    # stand_still pays only from the success rule's height (SuccessCfg.min_height_fraction) up, so that a still
+    # crouch is not an end in itself (MuJoCo Playground's getup pays stillness only at height); ours
+    stand_still_at_height: bool = True
     only_positive_rewards: bool = False  # clip each step's total at 0 (terms stay unclipped); legged_gym option
     contact_force_threshold: float = 1.0  # force above which a foot or the trunk is in contact [N]; ours
     penalty_curriculum_start: float = 0.1  # k_c at iteration 0 [1]; ours (Hwangbo et al. 2019's k_c)

@@ -103,7 +103,7 @@ def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS):
     p = struct_of(rewards.RewardCoeffs, weights=rewards.term_weights(table, RewardWeights()), upright_epsilon=0.1,
                   target_height_sigma=1.0, target_posture_sigma=posture_sigma, joint_velocity_soft_fraction=0.8,
                   joint_velocity_excess_clip=1.0, dt=0.02, scale=0.02, only_positive=only_positive,
-                  still_lin_speed=0.3, still_ang_speed=0.5, still_onset_height=0.05, still_full_height=0.1)
+                  still_lin_speed=0.3, still_ang_speed=0.5, still_min_height=0.1)
     return step_state(n, **d), robot_consts(**c, nominal_height=0.32), p
 
 
@@ -140,10 +140,8 @@ def test_reward_terms_match_numpy(only_positive, posture_sigma, table):
     for name in ("target_posture", "stand_still"):
         k = rewards.REWARD_TERMS.index(name)
         assert (got[:, k] > 0).sum() >= n // 10 and (got[:, k] == 0).sum() >= n // 3, name
-    h, k = struct_numpy(s).stance_height, rewards.REWARD_TERMS.index("stand_still")
-    low, ramp = h < 0.05, (h > 0.05) & (h < 0.1)  # stand_still's gate: shut below its onset, opening above
-    assert (got[low, k] == 0).all() and low.sum() >= n // 50
-    assert (got[ramp, k] > 0).any()
+    low = struct_numpy(s).stance_height < 0.1  # stand_still's minimum height: nothing paid below it
+    assert (got[low, rewards.REWARD_TERMS.index("stand_still")] == 0).all() and low.sum() >= n // 10
 
 
 def test_each_reading_is_a_term_of_the_same_name_and_config_names_them():

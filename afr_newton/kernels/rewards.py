@@ -46,8 +46,7 @@ class RewardCoeffs:
     only_positive: int  # != 0: the total is clipped at zero
     still_lin_speed: float  # stand_still's speed scale [m/s] (SuccessCfg.max_lin_speed)
     still_ang_speed: float  # stand_still's angular speed scale [rad/s] (SuccessCfg.max_ang_speed)
-    still_onset_height: float  # stand_still's height gate opens here [m] (<= 0: no gate)
-    still_full_height: float  # ... and is fully open from here up [m] (the success rule's height)
+    still_min_height: float  # stand_still pays only from this stance height up [m] (0: at any height)
 
 
 @wp.func
@@ -211,28 +210,18 @@ def angular_velocity_limit_norm(s: StepState, c: RobotConsts, p: RewardCoeffs, w
 
 
 @wp.func
-def height_gate(h: float, onset: float, full: float) -> float:
-    """0 below ``onset``, 1 from ``full`` up, linear between (a step where onset >= full; open where onset <= 0)."""
-    if h >= full or onset <= 0.0:
-        return 1.0
-    if h < onset or onset >= full:
-        return 0.0
-    return (h - onset) / (full - onset)
-
-
-@wp.func
 def stand_still(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
-    """gate(h) clip(h / h_target, 0, 1) exp(-(|v| / v_s)^2 - (|omega| / w_s)^2) while upright, on four feet and
-    trunk free, else 0: the stillness the success rule asks for, paid more the taller the stance."""
+    """clip(h / h_target, 0, 1) exp(-(|v| / v_s)^2 - (|omega| / w_s)^2) while upright, on four feet, trunk free
+    and h >= still_min_height, else 0: the stillness the success rule asks for, paid more the taller the stance."""
     if not upright_gate(s.gravity_b[w], p.upright_epsilon):
         return 0.0
     if feet_in_contact(s.foot_contact, w) < 4.0 or s.trunk_contact[w] >= 0.5:
         return 0.0
-    h = s.stance_height[w]
+    if s.stance_height[w] < p.still_min_height:
+        return 0.0
     a = wp.length(s.base_lin_vel[w]) / p.still_lin_speed
     b = wp.length(s.base_ang_vel[w]) / p.still_ang_speed
-    gate = height_gate(h, p.still_onset_height, p.still_full_height)
-    return gate * height_ramp(h, c.nominal_height) * wp.exp(-a * a - b * b)
+    return height_ramp(s.stance_height[w], c.nominal_height) * wp.exp(-a * a - b * b)
 
 
 # NumPy references, one per term: (s, c, p) are the structs' fields as arrays (state.struct_numpy), -> (N,).
@@ -268,20 +257,12 @@ def _height_ramp_np(s, c):
     return np.clip(s.stance_height / c.nominal_height, 0.0, 1.0)
 
 
-def _height_gate_np(h, onset, full):
-    if onset <= 0.0:
-        return np.ones_like(h)
-    if onset >= full:
-        return (h >= full).astype(float)
-    return np.clip((h - onset) / (full - onset), 0.0, 1.0)
-
-
 def _stand_still_np(s, c, p):
     ok = _gate_np(s, p) & (s.foot_contact.sum(1) >= 4) & (s.trunk_contact < 0.5)
-    gate = _height_gate_np(s.stance_height, p.still_onset_height, p.still_full_height)
+    ok &= s.stance_height >= p.still_min_height
     a = np.linalg.norm(s.base_lin_vel, axis=1) / p.still_lin_speed
     b = np.linalg.norm(s.base_ang_vel, axis=1) / p.still_ang_speed
-    return np.where(ok, gate * _height_ramp_np(s, c) * np.exp(-a * a - b * b), 0.0)
+    return np.where(ok, _height_ramp_np(s, c) * np.exp(-a * a - b * b), 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
