@@ -24,12 +24,14 @@ from dataclasses import dataclass, field
 class RewardWeights:
     """Weights w_i of the reward terms, Table I of the paper (names as the paper's). Each field is the weight of
     the term of the same name in ``kernels/rewards.py``'s table; the table's order is the column order of
-    ``info["reward_terms"]`` (``kernels.rewards.REWARD_TERMS``). Every weight is Table I's except ``stand_still``, our
-    addition. The formula each term computes is chosen in ``RewardParams`` (``*_form``: Table I as printed, or ours)."""
+    ``info["reward_terms"]`` (``kernels.rewards.REWARD_TERMS``). Every weight is Table I's except ``target_height``
+    (Table I: 1) and ``stand_still``, our addition. The formula each term computes is chosen in ``RewardParams``
+    (``*_form``: Table I as printed, or ours)."""
 
     base_orientation: float = -0.5  # g_xy^2, horizontal part of the projected gravity [1]
     upright_orientation: float = 6.0  # exp(-(g_z + 1)^2 / (2 eps^2)) [1]
-    target_height: float = 1.0  # exp(-((h_target - h) / sigma)^2) [1]
+    # exp(-((h_target - h) / sigma)^2) [1]; Table I's weight is 1, ours 5 lifts crouching seeds to the success height
+    target_height: float = 5.0
     feet_on_ground: float = 0.3  # sum_i 1[foot i in contact] [feet]
     target_posture: float = 4.0  # exp(-||q - q_stand||^2 / sigma^2) if |g_z + 1| < eps [1]
     action: float = -1.0e-2  # ||a_t||^2 [1]

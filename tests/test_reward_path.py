@@ -17,7 +17,8 @@ from afr_newton.env import FallRecoveryEnv
 FRACTIONS = np.linspace(0.0, 1.0, 6)
 LITERAL = ("env.reward_params.base_orientation_form=literal", "env.reward_params.target_height_form=literal",
            "env.reward_params.target_posture_form=literal", "env.reward_params.target_posture_sigma=1.0",
-           "env.reward_params.angular_velocity_limit_form=soft_limit", "env.rewards.stand_still=0")
+           "env.reward_params.angular_velocity_limit_form=soft_limit", "env.rewards.stand_still=0",
+           "env.rewards.target_height=1.0")
 
 
 def settled_rewards(overrides=(), noise: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
