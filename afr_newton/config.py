@@ -30,8 +30,8 @@ class RewardWeights:
 
     base_orientation: float = -0.5  # g_xy^2, horizontal part of the projected gravity [1]
     upright_orientation: float = 6.0  # exp(-(g_z + 1)^2 / (2 eps^2)) [1]
-    # exp(-((h_target - h) / sigma)^2) [1]; Table I's weight is 1, ours 5 lifts crouching seeds to the success height
-    target_height: float = 5.0
+    # exp(-((h_target - h) / sigma)^2) [1]; Table I's weight is 1, ours 8 lifts crouching seeds to the success height
+    target_height: float = 8.0
     feet_on_ground: float = 0.3  # sum_i 1[foot i in contact] [feet]
     target_posture: float = 4.0  # exp(-||q - q_stand||^2 / sigma^2) if |g_z + 1| < eps [1]
     action: float = -1.0e-2  # ||a_t||^2 [1]
@@ -87,8 +87,6 @@ class RewardParams:
     # stand_still pays only from the success rule's height (SuccessCfg.min_height_fraction) up, so that a still
     # crouch is not an end in itself (MuJoCo Playground's getup pays stillness only at height); ours
     stand_still_at_height: bool = True
-    # stand_still's speed scales, x the success rule's max_lin_speed and max_ang_speed [1]; ours
-    stand_still_speed_scale: float = 1.0
     only_positive_rewards: bool = False  # clip each step's total at 0 (terms stay unclipped); legged_gym option
     contact_force_threshold: float = 1.0  # force above which a foot or the trunk is in contact [N]; ours
     penalty_curriculum_start: float = 0.1  # k_c at iteration 0 [1]; ours (Hwangbo et al. 2019's k_c)
@@ -401,8 +399,6 @@ class EnvCfg:
         rp = self.reward_params
         if rp.upright_epsilon <= 0.0 or rp.target_height_sigma <= 0.0 or rp.target_posture_sigma <= 0.0:
             raise ValueError("RewardParams.upright_epsilon, target_height_sigma and target_posture_sigma must be > 0")
-        if rp.stand_still_speed_scale <= 0.0:
-            raise ValueError("RewardParams.stand_still_speed_scale must be > 0 (1: the success rule's speed limits)")
         if not (0.0 < rp.penalty_curriculum_start <= 1.0 and 0.0 < rp.penalty_curriculum_rate <= 1.0):
             raise ValueError("RewardParams.penalty_curriculum_start and penalty_curriculum_rate must be in (0, 1]")
         for name, choices in REWARD_FORMS.items():

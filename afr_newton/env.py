@@ -324,8 +324,7 @@ class FallRecoveryEnv:
             joint_velocity_soft_fraction=rp.joint_velocity_soft_fraction,
             joint_velocity_excess_clip=rp.joint_velocity_excess_clip, dt=cfg.policy_dt,
             scale=cfg.policy_dt if rp.scale_by_dt else 1.0, only_positive=int(rp.only_positive_rewards),
-            still_lin_speed=rp.stand_still_speed_scale * sr.max_lin_speed,
-            still_ang_speed=rp.stand_still_speed_scale * sr.max_ang_speed,
+            still_lin_speed=sr.max_lin_speed, still_ang_speed=sr.max_ang_speed,
             still_min_height=success_height if rp.stand_still_at_height else 0.0)
         self.termination_params = state.make_struct(
             terminations.TerminationParams, max_gravity_z=sr.max_gravity_z,
