@@ -519,9 +519,10 @@ class PPOCfg:
     noise_correlation_decay: int = 200
     # Weight of the mirror (symmetry) loss, afr_newton/symmetry.py: the mean squared gap between the
     # policy's mean action for the left-right mirrored observation history and the mirror of its mean
-    # action for the original (Mittal et al. 2024; rsl_rl's "mirror loss"). Not in the paper; 0 (off)
-    # keeps the paper's PPO.
-    symmetry_loss_coef: float = 0.0
+    # action for the original (Mittal et al. 2024; rsl_rl's "mirror loss"). Not in the paper (ours); 0 (off)
+    # keeps the paper's PPO. With 1.0 the weakest of three CPU seeds stood up from 83 % of supine starts
+    # against 73 % without, in 1.2 against 1.8 s (benchmarks/RESULTS.md, "Standing up, part 14").
+    symmetry_loss_coef: float = 1.0
 
     def validate(self) -> None:
         if self.matmul_precision not in MATMUL_PRECISIONS:

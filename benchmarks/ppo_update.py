@@ -1,9 +1,9 @@
 """PPO update benchmark: the learner's update alone, eager mini-batch loop against the CUDA-graph replay.
 
 A synthetic rollout with the env's dimensions (the ActorCritic defaults: 42-d observations x 5 frames,
-265-d critic state, 12 actions) and the default AFR networks and PPOCfg (5 epochs x 4 mini-batches); no
-simulator and no Warp (torch only), so it runs in seconds. Checks that both paths give the same weights, then
-prints seconds per update and the card.
+265-d critic state, 12 actions) and the default AFR networks and PPOCfg (5 epochs x 4 mini-batches, the
+Go1's mirror loss); no simulator and no Warp (torch only), so it runs in seconds. Checks that both paths
+give the same weights, then prints seconds per update and the card.
 
     python benchmarks/ppo_update.py --num-envs 4096 8192 --matmul-precision highest high
     python benchmarks/ppo_update.py --device cpu --num-envs 256 --repeats 2
@@ -21,7 +21,9 @@ import torch
 from afr_newton.config import MATMUL_PRECISIONS, DomainRandomization, NetworkCfg, PPOCfg
 from afr_newton.networks import ActorCritic
 from afr_newton.ppo import PPO
+from afr_newton.robots import get_robot
 from afr_newton.storage import RolloutStorage
+from afr_newton.symmetry import Mirror
 
 
 def card_name(device: str) -> str:
@@ -58,13 +60,14 @@ def bench(n: int, device: str, repeats: int, precision: str) -> dict:
     torch.manual_seed(0)
     ac = ActorCritic(NetworkCfg(), mass_low=low, mass_high=high).to(device)
     cfg = PPOCfg(matmul_precision=precision)
+    mirror = Mirror.for_robot(get_robot("go1"), device) if cfg.symmetry_loss_coef > 0 else None
     storage = synthetic_rollout(ac, n, cfg.num_steps_per_env, device)
     last_critic = torch.randn(n, ac.critic_dim, device=device)
     out = {"num_envs": n, "batch": storage.batch_size, "precision": precision}
     learners = {}
     for name, graph in (("eager", False), ("graph", True)):
         learner = PPO(copy.deepcopy(ac), dataclasses.replace(cfg, cuda_graph=graph), device,
-                      generator=torch.Generator(device=device).manual_seed(1))
+                      generator=torch.Generator(device=device).manual_seed(1), mirror=mirror)
         learner.compute_returns(storage, last_critic)
         learner.update(storage)  # warm-up (and, for the graph, its recording)
         sync(device)

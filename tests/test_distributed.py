@@ -46,7 +46,7 @@ def fill(ac, data: dict, n: int) -> RolloutStorage:
 def train(data: dict, n: int, hooks: dict) -> dict:
     ac = network()
     ac.update_normalization(data["obs"].flatten(0, 1), data["critic"].flatten(0, 1), reduce_fn=hooks.get("reduce_sum"))
-    alg = PPO(ac, PPOCfg(num_mini_batches=1, num_learning_epochs=3), "cpu",
+    alg = PPO(ac, PPOCfg(num_mini_batches=1, num_learning_epochs=3, symmetry_loss_coef=0.0), "cpu",
               reduce_gradients=hooks.get("reduce_gradients"), reduce_scalar=hooks.get("reduce_scalar"),
               generator=torch.Generator().manual_seed(0))
     st = fill(ac, data, n)

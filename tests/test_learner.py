@@ -21,6 +21,8 @@ CRITIC_DIM = NUM_OBS + NUM_ETA + NUM_HEIGHT
 MASS_LOW = [4.0 - 2.5, 0.3, 0.4, 0.1]
 MASS_HIGH = [28.0 + 2.5, 0.7, 4.0, 0.8]
 SMALL = dict(estimator_hidden=(64, 32), height_encoder_hidden=(32,), actor_hidden=(64, 32), critic_hidden=(64, 32))
+# PPO's own losses; the default mirror loss has its tests in tests/test_symmetry.py.
+PPO_CFG = PPOCfg(symmetry_loss_coef=0.0)
 
 
 def make_ac(variant: str = "afr", std_mode: str = "network", **kw) -> ActorCritic:
@@ -196,7 +198,7 @@ def test_mass_targets_normalised():
 def test_estimator_regression_reaches_estimator_and_lowers_error(variant):
     torch.manual_seed(0)
     ac = make_ac(variant)
-    learner = PPO(ac, PPOCfg())
+    learner = PPO(ac, PPO_CFG)
     obs_history, critic = random_inputs(256, seed=1)
     # Learnable masses: a fixed function of the current frame.
     low, high = torch.tensor(MASS_LOW), torch.tensor(MASS_HIGH)
@@ -340,7 +342,7 @@ def fill_random_rollout(storage: RolloutStorage, ac: ActorCritic, gen: torch.Gen
 def test_update_runs_for_every_variant(variant, std_mode):
     torch.manual_seed(0)
     ac = make_ac(variant, std_mode)
-    cfg = dataclasses.replace(PPOCfg(), num_mini_batches=2, num_learning_epochs=2)
+    cfg = dataclasses.replace(PPO_CFG, num_mini_batches=2, num_learning_epochs=2)
     learner = PPO(ac, cfg)
     storage = RolloutStorage(16, 4, HISTORY * NUM_OBS, CRITIC_DIM, NUM_ACTIONS)
     gen = torch.Generator().manual_seed(0)
@@ -375,7 +377,7 @@ def test_gradient_and_scalar_hooks_are_called():
         calls["scalar"] += 1
         return x
 
-    cfg = dataclasses.replace(PPOCfg(), num_mini_batches=2, num_learning_epochs=3)
+    cfg = dataclasses.replace(PPO_CFG, num_mini_batches=2, num_learning_epochs=3)
     learner = PPO(ac, cfg, reduce_gradients=reduce_gradients, reduce_scalar=reduce_scalar)
     storage = RolloutStorage(8, 2, HISTORY * NUM_OBS, CRITIC_DIM, NUM_ACTIONS)
     fill_random_rollout(storage, ac, torch.Generator().manual_seed(1))
@@ -394,7 +396,7 @@ def _learner_pair(device: str, **cfg_kw):
     ac = make_ac("afr")
     storage = RolloutStorage(16, 4, HISTORY * NUM_OBS, CRITIC_DIM, NUM_ACTIONS)
     fill_random_rollout(storage, ac, torch.Generator().manual_seed(3))
-    cfg = dataclasses.replace(PPOCfg(), num_mini_batches=4, num_learning_epochs=3, **cfg_kw)
+    cfg = dataclasses.replace(PPO_CFG, num_mini_batches=4, num_learning_epochs=3, **cfg_kw)
     pairs = []
     for _ in range(2):
         a, st = copy.deepcopy(ac).to(device), copy.deepcopy(storage)
