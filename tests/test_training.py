@@ -142,9 +142,11 @@ def test_resume_may_lower_the_std_floor(tmp_path, small_env):
 
 
 def test_a_run_resumes_with_the_mirror_loss_switched_on(tmp_path, small_env):
-    """``--set ppo.symmetry_loss_coef=...`` on resume: the weights load, the runner builds the robot's mirror
-    maps, and the update logs the mirror loss."""
-    runner = OnPolicyRunner(small_env, small_train_cfg())
+    """A run without the mirror loss resumed with ``--set ppo.symmetry_loss_coef=...``: the weights load, the
+    runner builds the robot's mirror maps, and the update logs the mirror loss."""
+    off = small_train_cfg()
+    off.ppo.symmetry_loss_coef = 0.0
+    runner = OnPolicyRunner(small_env, off)
     path = runner.save(tmp_path / "model_0.pt")
     assert runner.alg.mirror is None
     cfg = small_train_cfg()
