@@ -60,7 +60,7 @@ def bench(n: int, device: str, repeats: int, precision: str) -> dict:
     torch.manual_seed(0)
     ac = ActorCritic(NetworkCfg(), mass_low=low, mass_high=high).to(device)
     cfg = PPOCfg(matmul_precision=precision)
-    mirror = Mirror.for_robot(get_robot("go1"), device) if cfg.symmetry_loss_coef > 0 else None
+    mirror = Mirror.for_robot(get_robot("go1"), device)  # PPO uses it only when symmetry_loss_coef > 0
     storage = synthetic_rollout(ac, n, cfg.num_steps_per_env, device)
     last_critic = torch.randn(n, ac.critic_dim, device=device)
     out = {"num_envs": n, "batch": storage.batch_size, "precision": precision}
