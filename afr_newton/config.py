@@ -523,6 +523,11 @@ class PPOCfg:
     # keeps the paper's PPO. With 1.0 the weakest of three CPU seeds stood up from 83 % of supine starts
     # against 73 % without, in 1.2 against 1.8 s (benchmarks/RESULTS.md, "Standing up, part 14").
     symmetry_loss_coef: float = 1.0
+    # Floor of the adaptive schedule (ours; rsl_rl's is 1e-5). The rate is adapted on every mini-batch and each
+    # update starts near 0 KL, so it climbs x1.5 a step from the floor and overshoots: at 1e-5 the 64-world CPU
+    # runs end their updates at 2-4 x desired_kl. With 1e-6 three CPU seeds stood up from 95-98 % of supine starts
+    # against 83-97 % (benchmarks/RESULTS.md, "Standing up, part 15").
+    min_learning_rate: float = 1.0e-6
 
     def validate(self) -> None:
         if self.matmul_precision not in MATMUL_PRECISIONS:
@@ -542,6 +547,8 @@ class PPOCfg:
             raise ValueError("PPOCfg.gamma must be in (0, 1] and lam in [0, 1]")
         if self.learning_rate < 0.0:
             raise ValueError("PPOCfg.learning_rate must be >= 0")
+        if not self.min_learning_rate > 0.0:
+            raise ValueError(f"PPOCfg.min_learning_rate must be > 0, got {self.min_learning_rate}")
         if not self.symmetry_loss_coef >= 0.0:
             raise ValueError(f"PPOCfg.symmetry_loss_coef must be >= 0 (0: off), got {self.symmetry_loss_coef}")
 
@@ -612,7 +619,7 @@ def to_dict(cfg) -> dict:
 
 #: Fields added after checkpoints were first written, with the value that keeps such a checkpoint's run
 #: behaving as it did (its saved config has no entry for them): new rigid-body draws at every reset,
-#: white exploration noise, and a noise correlation that stays constant.
+#: white exploration noise, a noise correlation that stays constant, no mirror loss, rsl_rl's rate floor.
 ADDED_LATER: dict[tuple[type, str], object] = {
     (RewardWeights, "stand_still"): 0.0,
     (EnvCfg, "action_reference"): "q_init",
@@ -625,6 +632,8 @@ ADDED_LATER: dict[tuple[type, str], object] = {
     (PPOCfg, "noise_correlation_decay"): 0,
     (TerrainCfg, "curriculum_promotion"): "success",
     (PPOCfg, "matmul_precision"): "highest",
+    (PPOCfg, "symmetry_loss_coef"): 0.0,
+    (PPOCfg, "min_learning_rate"): 1.0e-5,
 }
 
 

@@ -22,8 +22,7 @@ from afr_newton.networks import ActorCritic
 from afr_newton.storage import MiniBatch, RolloutStorage
 from afr_newton.symmetry import Mirror
 
-#: Bounds and factor of the KL-adaptive schedule (rsl_rl convention; PPOCfg has no fields for them).
-ADAPTIVE_LR_MIN: float = 1.0e-5
+#: Cap and factor of the KL-adaptive schedule (rsl_rl convention); its floor is PPOCfg.min_learning_rate.
 ADAPTIVE_LR_MAX: float = 1.0e-2
 ADAPTIVE_LR_FACTOR: float = 1.5
 #: Added to the mini-batch advantage std before dividing.
@@ -73,7 +72,7 @@ def gaussian_kl(mu_old: torch.Tensor, sigma_old: torch.Tensor, mu_new: torch.Ten
 
 
 def adapt_learning_rate(lr: torch.Tensor, kl: torch.Tensor, desired_kl: float, *,
-                        min_lr: float = ADAPTIVE_LR_MIN, max_lr: float = ADAPTIVE_LR_MAX,
+                        min_lr: float = PPOCfg.min_learning_rate, max_lr: float = ADAPTIVE_LR_MAX,
                         factor: float = ADAPTIVE_LR_FACTOR) -> torch.Tensor:
     """The adaptive schedule as a tensor expression (no host sync): kl > 2 desired -> lr / factor (floor
     min_lr); kl < desired / 2 -> lr * factor (cap max_lr); otherwise unchanged."""
@@ -216,7 +215,8 @@ class PPO:
         with torch.no_grad():
             kl = self.reduce_scalar(gaussian_kl(batch.mu, batch.sigma, dist.mean, dist.stddev).mean())
             if cfg.schedule == "adaptive":
-                self._set_learning_rate(adapt_learning_rate(self.learning_rate, kl, cfg.desired_kl))
+                self._set_learning_rate(adapt_learning_rate(self.learning_rate, kl, cfg.desired_kl,
+                                                             min_lr=cfg.min_learning_rate))
 
         adv = normalize_advantages(batch.advantages, self.reduce_scalar)
         terms = ppo_losses(new_log_prob, batch.log_probs, adv, values, batch.values, batch.returns, entropy,

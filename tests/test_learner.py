@@ -172,7 +172,9 @@ def test_adaptive_learning_rate():
     assert adapt_learning_rate(lr, torch.tensor(0.03), d).item() == pytest.approx(1.0e-3 / 1.5)
     assert adapt_learning_rate(lr, torch.tensor(0.001), d).item() == pytest.approx(1.5e-3)
     assert adapt_learning_rate(lr, torch.tensor(0.01), d).item() == pytest.approx(1.0e-3)
-    assert adapt_learning_rate(torch.tensor(1.2e-5), torch.tensor(1.0), d).item() == pytest.approx(1.0e-5)
+    floor = PPOCfg().min_learning_rate  # the default floor
+    assert adapt_learning_rate(torch.tensor(1.2 * floor), torch.tensor(1.0), d).item() == pytest.approx(floor)
+    assert adapt_learning_rate(torch.tensor(1.2e-5), torch.tensor(1.0), d, min_lr=1e-5).item() == pytest.approx(1e-5)
     assert adapt_learning_rate(torch.tensor(9.0e-3), torch.tensor(0.0), d).item() == pytest.approx(1.0e-2)
 
 
@@ -362,7 +364,7 @@ def test_update_runs_for_every_variant(variant, std_mode):
     assert torch.is_tensor(learner.learning_rate)
 
 
-ADAPTIVE_BOUNDS = (1.0e-5, 1.0e-2)
+ADAPTIVE_BOUNDS = (PPOCfg.min_learning_rate, 1.0e-2)
 
 
 def test_gradient_and_scalar_hooks_are_called():
@@ -539,8 +541,8 @@ def test_mini_batches_cover_every_sample_once_per_epoch():
 
 
 def test_a_config_saved_before_later_fields_existed_loads_with_their_old_behaviour():
-    """rigid_body_interval (then: draws at every reset), noise_correlation (then: white noise) and
-    noise_correlation_decay (then: constant)."""
+    """rigid_body_interval (then: draws at every reset), noise_correlation (then: white noise),
+    noise_correlation_decay (then: constant), symmetry_loss_coef (then: off), min_learning_rate (then: 1e-5)."""
     from afr_newton.config import TrainCfg, to_dict, train_cfg_from_dict
 
     data = to_dict(TrainCfg())
@@ -553,10 +555,13 @@ def test_a_config_saved_before_later_fields_existed_loads_with_their_old_behavio
     data["ppo"]["matmul_precision"] = "high"
     assert train_cfg_from_dict(data).ppo.matmul_precision == "high"
     del data["ppo"]["matmul_precision"]
+    del data["ppo"]["symmetry_loss_coef"]
+    del data["ppo"]["min_learning_rate"]
     loaded = train_cfg_from_dict(data)
     assert loaded.env.randomization.rigid_body_interval == 1 and loaded.ppo.noise_correlation == 0.0
     assert loaded.ppo.noise_correlation_decay == 0
     assert loaded.ppo.matmul_precision == "highest"  # full float32, as before the field existed
+    assert loaded.ppo.symmetry_loss_coef == 0.0 and loaded.ppo.min_learning_rate == 1.0e-5
 
 
 def test_set_overrides_parse_each_field_type_and_name_what_exists():
@@ -653,6 +658,8 @@ def test_sample_with_given_noise_is_mean_plus_std_times_noise():
         ac.sample(obs_history, noise[:, :3])
     with pytest.raises(ValueError, match="noise_correlation"):
         PPOCfg(noise_correlation=1.0).validate()
+    with pytest.raises(ValueError, match="min_learning_rate"):
+        PPOCfg(min_learning_rate=0.0).validate()
 
 
 def test_matmul_precision_is_applied_on_cuda_only_and_checked():

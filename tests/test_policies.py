@@ -36,8 +36,8 @@ def test_a_policy_that_is_none_of_them_says_what_is_accepted(tmp_path, monkeypat
 
 
 def test_the_shipped_go1_flat_stands_a_go1_up_from_supine():
-    """assets/policies/go1_flat (97 % of 64 supine starts in benchmarks/RESULTS.md): at least 12 of 16 evaluation
-    episodes on flat ground succeed under the success rule (fewer has probability ~8e-5 at 97 %)."""
+    """assets/policies/go1_flat (98 % of 64 supine starts in benchmarks/RESULTS.md): at least 12 of 16 evaluation
+    episodes on flat ground succeed under the success rule (fewer has probability ~1e-5 at 98 %)."""
     from afr_newton.evaluate import evaluate_checkpoint
 
     assert "go1_flat" in policies.shipped_policies()
