@@ -209,7 +209,7 @@ class TerrainRanges:
 
 
 TERRAIN_COLLISION = ("global", "per_world")
-CURRICULUM_PROMOTION = ("success", "standing")
+CURRICULUM_PROMOTION = ("success", "standing", "upright")
 
 
 @dataclass
@@ -229,7 +229,9 @@ class TerrainCfg:
     curriculum: bool = True
     # What moves a world one level up when its episode ends (our choice; the paper does not say).
     # "success": the stable-standing test held for SuccessCfg.hold_steps. "standing": that, or an episode
-    # that timed out with its last step meeting the success rule (the hold not asked); ours.
+    # that timed out with its last step meeting the success rule (the hold not asked); ours. "upright": success,
+    # or a time-out ending level, tall enough and trunk-free (feet and speeds, which the training noise shakes,
+    # not asked); ours, not yet measured on a GPU.
     curriculum_promotion: str = "standing"
     # How the physics sees the terrain's boxes (our choice, measured in benchmarks/RESULTS.md):
     # "global": every box is one static shape shared by all worlds (world -1);

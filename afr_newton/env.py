@@ -567,7 +567,7 @@ class FallRecoveryEnv:
             self.success_conditions, s, tp, self.episode_start, self.episode_step, self.stand_count,
             self.stand_start, self.success, self.time_out, self.done, self.recovery_time, device=dev)
         terminations.launch_promotion(self.success_conditions, self.success, self.time_out, s, tp,
-                                      cfg.terrain.curriculum_promotion == "standing", self.promote, device=dev)
+                                      cfg.terrain.curriculum_promotion, self.promote, device=dev)
         self._launch(_valid_kernel, n, [self.nonfinite, self.valid])
         rewards.launch_rewards(self.reward_table, s, self.robot_consts, self.reward_coeffs, self.valid, self.terms,
                                self.reward, self.episode_sums, device=dev)

@@ -165,11 +165,11 @@ def test_success_detection(stand_env):
     assert start >= 60 and first_success[4] == start + 100
 
 
-@pytest.mark.parametrize("promotion", ["standing", "success"])
+@pytest.mark.parametrize("promotion", ["standing", "upright", "success"])
 def test_a_time_out_standing_moves_the_curriculum_up_only_under_standing_promotion(promotion):
     """Episodes of 30 steps (shorter than the 100-step hold, so nobody can succeed): world 0 stands in
-    q_stand, world 1 lies supine. At the time-out "standing" promotion moves the standing world a level
-    up, "success" moves it down; the supine world goes down under both."""
+    q_stand, world 1 lies supine. At the time-out "standing" and "upright" promotion move the standing world
+    a level up, "success" moves it down; the supine world goes down under all three."""
     cfg = flat_cfg(2, spawn_upright=True, episode_length=30)
     cfg.randomization = randomization_preset("none")
     cfg.reset = dataclasses.replace(cfg.reset, max_drop=0.0)
@@ -185,7 +185,7 @@ def test_a_time_out_standing_moves_the_curriculum_up_only_under_standing_promoti
             assert not bool(done.any())
     assert bool(info["time_outs"].all()) and not bool(info["successes"].any())
     assert info["terminal_gravity"][0, 2] < -0.95 and info["terminal_gravity"][1, 2] > 0.5  # standing, supine
-    assert info["levels"].tolist() == ([2, 0] if promotion == "standing" else [0, 0])
+    assert info["levels"].tolist() == ([0, 0] if promotion == "success" else [2, 0])
 
 
 # ------------------------------------------------------------------------------------------------

@@ -594,23 +594,29 @@ def test_curriculum_kernel_matches_the_reference_rule():
 
 
 def test_promotion_kernel_matches_a_numpy_reference():
-    """Curriculum promotion: success always; with promote_standing also a time-out whose last step met the
-    success rule; never a time-out lying or low."""
+    """Curriculum promotion: success always; with "standing" also a time-out whose last step met the success
+    rule, with "upright" one whose last step was level, tall enough and trunk-free; never a time-out lying or
+    low."""
     n = 5000
     success = (RNG.random(n) > 0.8).astype(np.int32)
     time_out = ((RNG.random(n) > 0.4) & (success == 0)).astype(np.int32)
     s, p = standing_inputs(n)
     at_end = [c for c in terminations.CONDITIONS if c.at_time_out]
     assert [c.name for c in at_end] == [c.name for c in terminations.CONDITIONS]
+    pose = [c for c in terminations.CONDITIONS if c.pose]
+    assert [c.name for c in pose] == ["level", "tall_enough", "trunk_free"]
     standing = terminations.reference_conditions(at_end, struct_numpy(s), struct_numpy(p)).all(1)
-    for promote_standing in (False, True):
+    upright = terminations.reference_conditions(pose, struct_numpy(s), struct_numpy(p)).all(1)
+    ended = {"success": np.zeros(n, bool), "standing": standing, "upright": upright}
+    for promotion, ended_well in ended.items():
         out = wp.zeros(n, dtype=int, device=DEV)
         terminations.launch_promotion(terminations.CONDITIONS, wp.array(success, dtype=int, device=DEV),
-                                      wp.array(time_out, dtype=int, device=DEV), s, p, promote_standing, out,
+                                      wp.array(time_out, dtype=int, device=DEV), s, p, promotion, out,
                                       device=DEV)
-        ref = (success == 1) | (promote_standing & (time_out == 1) & standing)
+        ref = (success == 1) | ((time_out == 1) & ended_well)
         np.testing.assert_array_equal(out.numpy().astype(bool), ref)
-    assert ((time_out == 1) & standing).sum() > 20 and ((time_out == 1) & ~standing).sum() > 20
+    assert ((time_out == 1) & standing).sum() > 20 and ((time_out == 1) & ~upright).sum() > 20
+    assert ((time_out == 1) & upright & ~standing).sum() > 20  # "upright" promotes more than "standing"
 
 
 def test_height_map_on_a_stair_tile_matches_the_exact_geometry():

@@ -18,6 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 import warp as wp
 
+from ..config import CURRICULUM_PROMOTION
 from .contacts import feet_in_contact
 from .state import StepState
 
@@ -83,14 +84,15 @@ class Condition:
     func: wp.Function  # (s: StepState, p: TerminationParams, w: int) -> bool
     reference: Callable[[SimpleNamespace, SimpleNamespace], np.ndarray]  # the same in NumPy, (N,) bool
     at_time_out: bool  # also asked of the last step of a time-out for the "standing" promotion
+    pose: bool = False  # also asked of the last step of a time-out for the "upright" promotion
 
 
 #: Stable standing (config.SuccessCfg): all of these.
 CONDITIONS: tuple[Condition, ...] = (
     Condition("level", level, lambda s, p: (s.gravity_b[:, 2] <= p.max_gravity_z)
-              | ((s.foot_contact.sum(1) >= 4) & (s.plane_cos >= -p.max_gravity_z)), True),
-    Condition("tall_enough", tall_enough, lambda s, p: s.stance_height >= p.min_height, True),
-    Condition("trunk_free", trunk_free, lambda s, p: s.trunk_contact < 0.5, True),
+              | ((s.foot_contact.sum(1) >= 4) & (s.plane_cos >= -p.max_gravity_z)), True, True),
+    Condition("tall_enough", tall_enough, lambda s, p: s.stance_height >= p.min_height, True, True),
+    Condition("trunk_free", trunk_free, lambda s, p: s.trunk_contact < 0.5, True, True),
     Condition("feet_loaded", feet_loaded, lambda s, p: s.foot_contact.sum(1) >= p.min_feet, True),
     Condition("still_linear", still_linear, lambda s, p: np.linalg.norm(s.base_lin_vel, axis=1) < p.max_lin_speed,
               True),
@@ -119,9 +121,11 @@ class TerminationKernels:
 
 
 @functools.cache
-def _kernels(funcs: tuple[wp.Function, ...], at_time_out: tuple[bool, ...]) -> TerminationKernels:
+def _kernels(funcs: tuple[wp.Function, ...], at_time_out: tuple[bool, ...],
+             pose: tuple[bool, ...]) -> TerminationKernels:
     is_stable_standing = _all_of(funcs)
     ended_standing = _all_of(tuple(f for f, keep in zip(funcs, at_time_out, strict=True) if keep))
+    ended_upright = _all_of(tuple(f for f, keep in zip(funcs, pose, strict=True) if keep))
 
     def termination_kernel(
         s: StepState,
@@ -167,17 +171,20 @@ def _kernels(funcs: tuple[wp.Function, ...], at_time_out: tuple[bool, ...]) -> T
         time_out: wp.array[int],
         s: StepState,
         p: TerminationParams,
-        promote_standing: int,
+        promotion: int,
         # output
         promote: wp.array[int],
     ):
         """Whether an episode that ended on this step moves its world one curriculum level up
-        (TerrainCfg.curriculum_promotion): success, or with ``promote_standing`` a time-out that ended
-        standing (the conditions with ``at_time_out``). Only read for worlds that are done."""
+        (``CURRICULUM_PROMOTION[promotion]``, TerrainCfg.curriculum_promotion): success; or also a time-out whose last
+        step passed the conditions with ``at_time_out`` ("standing") or with ``pose`` ("upright"). Only read
+        for worlds that are done."""
         w = wp.tid()
         up = success[w] != 0
-        if promote_standing != 0 and time_out[w] != 0:
+        if promotion == 1 and time_out[w] != 0:
             up = up or ended_standing(s, p, w)
+        if promotion == 2 and time_out[w] != 0:
+            up = up or ended_upright(s, p, w)
         promote[w] = wp.where(up, 1, 0)
 
     def conditions_kernel(
@@ -198,7 +205,8 @@ def _kernels(funcs: tuple[wp.Function, ...], at_time_out: tuple[bool, ...]) -> T
 
 def kernels_for(conditions: Sequence[Condition]) -> TerminationKernels:
     """The kernels whose stable-standing test is the conjunction of ``conditions`` (built once per table)."""
-    return _kernels(tuple(c.func for c in conditions), tuple(c.at_time_out for c in conditions))
+    return _kernels(tuple(c.func for c in conditions), tuple(c.at_time_out for c in conditions),
+                    tuple(c.pose for c in conditions))
 
 
 _default = kernels_for(CONDITIONS)
@@ -229,10 +237,11 @@ def launch_termination(
 
 
 def launch_promotion(conditions: Sequence[Condition], success: wp.array, time_out: wp.array, s: StepState,
-                     p: TerminationParams, promote_standing: bool, promote: wp.array, *, device=None) -> None:
-    """Launch the promotion kernel of ``conditions`` over the worlds of ``success``."""
+                     p: TerminationParams, promotion: str, promote: wp.array, *, device=None) -> None:
+    """Launch the promotion kernel of ``conditions`` over the worlds of ``success``; ``promotion`` is one of
+    ``config.CURRICULUM_PROMOTION``."""
     wp.launch(kernels_for(conditions).promotion, dim=success.shape[0],
-              inputs=[success, time_out, s, p, int(promote_standing), promote], device=device)
+              inputs=[success, time_out, s, p, CURRICULUM_PROMOTION.index(promotion), promote], device=device)
 
 
 def launch_conditions(conditions: Sequence[Condition], s: StepState, p: TerminationParams, met: wp.array, *,
