@@ -181,10 +181,11 @@ def _kernels(funcs: tuple[wp.Function, ...], at_time_out: tuple[bool, ...],
         for worlds that are done."""
         w = wp.tid()
         up = success[w] != 0
-        if promotion == 1 and time_out[w] != 0:
-            up = up or ended_standing(s, p, w)
-        if promotion == 2 and time_out[w] != 0:
-            up = up or ended_upright(s, p, w)
+        if time_out[w] != 0:
+            if promotion == wp.static(CURRICULUM_PROMOTION.index("standing")):
+                up = up or ended_standing(s, p, w)
+            elif promotion == wp.static(CURRICULUM_PROMOTION.index("upright")):
+                up = up or ended_upright(s, p, w)
         promote[w] = wp.where(up, 1, 0)
 
     def conditions_kernel(
