@@ -526,9 +526,9 @@ class PPOCfg:
     # against 73 % without, in 1.2 against 1.8 s (benchmarks/RESULTS.md, "Standing up, part 14").
     symmetry_loss_coef: float = 1.0
     # Floor of the adaptive schedule (ours; rsl_rl's is 1e-5). The rate is adapted on every mini-batch and each
-    # update starts near 0 KL, so it climbs x1.5 a step from the floor and overshoots: at 1e-5 the 64-world CPU
-    # runs end their updates at 2-4 x desired_kl. With 1e-6 three CPU seeds stood up from 95-98 % of supine starts
-    # against 83-97 % (benchmarks/RESULTS.md, "Standing up, part 15").
+    # update starts near 0 KL, so it climbs x1.5 a step from the floor and overshoots: at 1e-5 a 64-world CPU
+    # update peaks at 2.4-3.3 x desired_kl (benchmarks/kl_by_minibatch.py). With 1e-6 three CPU seeds stood up
+    # from 95-98 % of supine starts against 83-97 % (benchmarks/RESULTS.md, "Standing up, part 15").
     min_learning_rate: float = 1.0e-6
 
     def validate(self) -> None:

@@ -1,8 +1,9 @@
 """The KL to the rollout's policy that each mini-batch of PPO updates reads, resumed from a checkpoint.
 
 Shows how the KL-adaptive schedule (``PPOCfg.schedule = "adaptive"``, adapted on every mini-batch) moves
-within an update: the rate it starts from, where it ends, and the KL of the whole rollout under the
-weights before the update (0 unless the sampling and the update disagree).
+within an update: the rate it starts from, where it ends, and the KL each mini-batch computes before its
+step (the first is 0 unless the sampling and the update disagree). Each update is one training iteration
+(``OnPolicyRunner.learn``).
 
     python benchmarks/kl_by_minibatch.py runs/go1_afr/model_550.pt --updates 3
     python benchmarks/kl_by_minibatch.py runs/go1_afr/model_550.pt --set min_learning_rate=1e-5
@@ -11,8 +12,6 @@ weights before the update (0 unless the sampling and the update disagree).
 from __future__ import annotations
 
 import argparse
-
-import torch
 
 from afr_newton import quiet_warp
 
@@ -45,21 +44,14 @@ def main() -> None:
         return out
 
     ppo.gaussian_kl = recorded
-    st = runner.storage
     print(f"{args.checkpoint}: {cfg.env.num_envs} worlds, {cfg.ppo.num_learning_epochs} epochs x "
           f"{cfg.ppo.num_mini_batches} mini-batches, desired KL {cfg.ppo.desired_kl}, floor "
           f"{cfg.ppo.min_learning_rate}")
     for _ in range(args.updates):
-        runner.rollout()
         lr0 = float(runner.alg.learning_rate)
-        with torch.no_grad():
-            dist = runner.ac.distribution(st.obs.flatten(0, 1))
-            kl0 = float(kl_of(st.mu.flatten(0, 1), st.sigma.flatten(0, 1), dist.mean, dist.stddev).mean())
         kls.clear()
-        runner.alg.update(st)
-        runner.ac.update_normalization(st.obs.flatten(0, 1), st.critic.flatten(0, 1))
-        st.clear()
-        print(f"lr {lr0:.2e} -> {float(runner.alg.learning_rate):.2e}, KL before the update {kl0:.5f}, "
+        runner.learn(1)
+        print(f"lr {lr0:.2e} -> {float(runner.alg.learning_rate):.2e}, "
               f"per mini-batch: {' '.join(f'{k:.4f}' for k in kls)}")
 
 
