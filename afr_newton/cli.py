@@ -146,6 +146,7 @@ def cmd_train(args) -> int:
             raise SystemExit(f"--resume {p}: no model_*.pt in that folder")
         data = load_checkpoint(resume_path)
         cfg, done = train_cfg_from_dict(data["config"]), int(data["iteration"])
+        saved_cfg = train_cfg_from_dict(data["config"])
         del data
         run_dir = resume_path.parent
         if args.iterations is not None:
@@ -193,15 +194,18 @@ def cmd_train(args) -> int:
 
     from .env import FallRecoveryEnv
     from .logger import TrainLogger
-    from .runner import OnPolicyRunner
+    from .runner import OnPolicyRunner, env_state_fits
 
     distributed.init(dist_info, device)
     env_cfg = dataclasses.replace(cfg.env, seed=cfg.env.seed + dist_info.rank)  # each rank its own worlds
     env = FallRecoveryEnv(env_cfg)
     runner = OnPolicyRunner(env, cfg, log_dir=run_dir, **distributed.hooks(dist_info))
     if resume_path is not None:
-        runner.load(resume_path)
-        print(f"resumed from {resume_path} at iteration {runner.iteration}")
+        same_env = env_state_fits(saved_cfg, cfg)
+        runner.load(resume_path, load_env=same_env)
+        print(f"resumed from {resume_path} at iteration {runner.iteration}" + ("" if same_env else
+              " (weights and optimizer only: the worlds or terrain differ from the checkpoint's, so its worlds start "
+              "afresh from this run's seed)"))
     elif cfg.init_at_random_ep_len:
         env.randomize_episode_steps(seed=env_cfg.seed)
     if lead:

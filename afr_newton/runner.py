@@ -416,6 +416,18 @@ def _check_compatible(saved: TrainCfg, current: TrainCfg, path) -> None:
                               "Pass the same --variant/--robot (and network settings), or start a new run.")
 
 
+# TerrainCfg fields a resumed run may change and still restore its saved worlds (they act on later episodes)
+TERRAIN_FIELDS_FREE_ON_RESUME = ("max_init_level", "curriculum", "curriculum_promotion")
+
+
+def env_state_fits(saved: TrainCfg, current: TrainCfg) -> bool:
+    """Whether a checkpoint's env state (its worlds' poses, levels, episode counters) belongs to ``current``'s env:
+    the same number of worlds on the same terrain. Where not, resume loads the weights only (``load_env=False``)."""
+    free = {f: getattr(current.env.terrain, f) for f in TERRAIN_FIELDS_FREE_ON_RESUME}
+    return (saved.env.num_envs == current.env.num_envs
+            and dataclasses.replace(saved.env.terrain, **free) == current.env.terrain)
+
+
 def config_from_checkpoint(path) -> TrainCfg:
     return train_cfg_from_dict(load_checkpoint(path)["config"])
 

@@ -64,6 +64,14 @@ def test_train_resume_evaluate(tmp_path, capsys, monkeypatch):
     assert main(["train", "--resume", str(run), "--iterations", "2", "--no-progress"]) == 0
     assert "has trained 3 iterations, past --iterations 2" in capsys.readouterr().out
     assert len(list(csv.DictReader(open(run / "progress.csv")))) == 3 and not (run / "model_4.pt").exists()
+    # resumed with other worlds (or terrain): the weights and optimizer go on, the worlds start afresh
+    tuned = tmp_path / "tuned"
+    tuned.mkdir()
+    (tuned / "model_3.pt").write_bytes((run / "model_3.pt").read_bytes())
+    assert main(["train", "--resume", str(tuned / "model_3.pt"), "--iterations", "4", "--no-progress",
+                 "--set", "env.num_envs=2"]) == 0
+    assert "at iteration 3 (weights and optimizer only" in capsys.readouterr().out
+    assert (tuned / "model_4.pt").exists()
     # a new run under the same name would overwrite it: refused, with the command that continues it
     assert main(args + ["--iterations", "2"]) == 2
     assert "--resume" in capsys.readouterr().err and (run / "model_3.pt").exists()
