@@ -162,9 +162,10 @@ def cmd_train(args) -> int:
         if args.steps_per_env:
             cfg.ppo.num_steps_per_env = args.steps_per_env
         cfg.iterations = args.iterations if args.iterations is not None else 1500
-        cfg.save_interval = args.save_interval
         name = args.run_name or f"{args.robot}_{args.variant}_{args.terrain.replace(',', '+')}_s{args.seed}"
         run_dir = Path(args.log_dir) / name
+    if args.save_interval is not None:  # a new run's or a resumed one's
+        cfg.save_interval = args.save_interval
     for assignment in args.set or ():
         apply_override(cfg, assignment)  # a ValueError names the fields that exist
     dist_info = distributed.from_environment()
@@ -299,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--randomization", default="payload", choices=["table2", "payload", "none"],
                    help="payload (default): nominal link masses; table2: every row of the paper's Table II")
     t.add_argument("--steps-per-env", type=int, default=None)
-    t.add_argument("--save-interval", type=int, default=50)
+    t.add_argument("--save-interval", type=int, default=None, help="iterations between checkpoints (default 50)")
     t.add_argument("--log-dir", default="runs")
     t.add_argument("--run-name", default="")
     t.add_argument("--resume", default=None, help="a run folder or a model_*.pt to continue from")

@@ -69,8 +69,9 @@ def test_train_resume_evaluate(tmp_path, capsys, monkeypatch):
     tuned.mkdir()
     (tuned / "model_3.pt").write_bytes((run / "model_3.pt").read_bytes())
     assert main(["train", "--resume", str(tuned / "model_3.pt"), "--iterations", "4", "--no-progress",
-                 "--set", "env.num_envs=2"]) == 0
+                 "--set", "env.num_envs=2", "--save-interval", "7"]) == 0
     assert "at iteration 3 (weights and optimizer only" in capsys.readouterr().out
+    assert json.loads((tuned / "config.json").read_text())["save_interval"] == 7  # flags a resumed run reads
     assert (tuned / "model_4.pt").exists()
     # a new run under the same name would overwrite it: refused, with the command that continues it
     assert main(args + ["--iterations", "2"]) == 2
