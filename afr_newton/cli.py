@@ -133,6 +133,25 @@ def _terrain_types(arg: str) -> tuple[str, ...]:
     return tuple(t.strip() for t in arg.split(",") if t.strip())
 
 
+# train's flags that set up a new run, and how a resumed run changes the same thing (None: it cannot)
+_NEW_RUN_FLAGS = {"robot": None, "variant": None, "terrain": "env.terrain.types", "num_envs": "env.num_envs",
+                  "seed": "env.seed", "randomization": "env.randomization.FIELD",
+                  "steps_per_env": "ppo.num_steps_per_env", "log_dir": None, "run_name": None}
+
+
+def _check_new_run_flags(args) -> None:
+    """A resumed run takes its setup from the checkpoint: a new-run flag given with --resume is an error that says
+    what to do, not a value silently ignored."""
+    defaults = build_parser().parse_args(["train"])
+    for name, path in _NEW_RUN_FLAGS.items():
+        if getattr(args, name) != getattr(defaults, name):
+            flag = "--" + name.replace("_", "-")
+            fix = (f"change it with --set {path}=VALUE" if path else
+                   "it is the checkpoint's; start a new run to change it" if name not in ("log_dir", "run_name") else
+                   "a resumed run writes next to its checkpoint; copy the checkpoint to a new folder to fork it")
+            raise ValueError(f"{flag} sets up a new run and is not read with --resume: {fix}")
+
+
 def cmd_train(args) -> int:
     from . import distributed
     from .checkpoint import latest_checkpoint, load_checkpoint
@@ -140,6 +159,7 @@ def cmd_train(args) -> int:
 
     resume_path, done = None, 0
     if args.resume:
+        _check_new_run_flags(args)
         p = Path(args.resume)
         resume_path = latest_checkpoint(p) if p.is_dir() else p
         if resume_path is None:

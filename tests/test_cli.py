@@ -106,6 +106,10 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
     assert main(["train", "--device", "cpu", "--num-envs", "2", "--iterations", "1", "--log-dir", str(tmp_path),
                  "--no-progress", "--set", "env.reward_params.epsilon=0.5"]) == 2
     assert "upright_epsilon" in capsys.readouterr().err  # the error lists the fields that exist
+    # a new-run flag with --resume says how to change it there, before any checkpoint is read
+    assert main(["train", "--resume", str(tmp_path / "nope"), "--terrain", "slope"]) == 2
+    assert "--terrain sets up a new run and is not read with --resume: change it with --set env.terrain.types=" \
+        in capsys.readouterr().err
     assert main(["evaluate", str(tmp_path / "nope.pt"), "--device", "cpu"]) == 2
     assert "not found" in capsys.readouterr().err
 
