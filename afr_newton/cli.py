@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import shlex
@@ -165,8 +166,8 @@ def cmd_train(args) -> int:
         if resume_path is None:
             raise SystemExit(f"--resume {p}: no model_*.pt in that folder")
         data = load_checkpoint(resume_path)
-        cfg, done = train_cfg_from_dict(data["config"]), int(data["iteration"])
-        saved_cfg = train_cfg_from_dict(data["config"])
+        saved_cfg, done = train_cfg_from_dict(data["config"]), int(data["iteration"])
+        cfg = copy.deepcopy(saved_cfg)  # the overrides below change cfg; saved_cfg stays the checkpoint's
         del data
         run_dir = resume_path.parent
         if args.iterations is not None:
