@@ -209,7 +209,7 @@ class TerrainRanges:
 
 
 TERRAIN_COLLISION = ("global", "per_world")
-CURRICULUM_PROMOTION = ("success", "standing", "upright")
+CURRICULUM_PROMOTION = ("success", "upright")
 
 
 @dataclass
@@ -228,11 +228,10 @@ class TerrainCfg:
     max_init_level: int = 3
     curriculum: bool = True
     # What moves a world one level up when its episode ends (our choice; the paper does not say).
-    # "success": the stable-standing test held for SuccessCfg.hold_steps. "standing": that, or an episode
-    # that timed out with its last step meeting the success rule (the hold not asked); ours. "upright": success,
-    # or a time-out ending level, tall enough and trunk-free (feet and speeds, which the training noise shakes,
-    # not asked); ours, not yet measured on a GPU.
-    curriculum_promotion: str = "standing"
+    # "success": the stable-standing test held for SuccessCfg.hold_steps; under the training noise it almost
+    # never holds, so every world stays at level 0. "upright": success, or a time-out ending level, tall enough
+    # and trunk-free (feet and speeds, which the noise shakes, not asked): the levels rise (RESULTS.md, part 19).
+    curriculum_promotion: str = "upright"
     # How the physics sees the terrain's boxes (our choice, measured in benchmarks/RESULTS.md):
     # "global": every box is one static shape shared by all worlds (world -1);
     # "per_world": each world holds copies of the boxes near its robot in its own static box slots,
@@ -639,6 +638,13 @@ ADDED_LATER: dict[tuple[type, str], object] = {
 }
 
 
+#: Values a saved config may hold that this version no longer has, with the value read in their place:
+#: "standing" promotion (the success rule met on a time-out's last step) promoted as rarely as "success".
+REMOVED_VALUES: dict[tuple[type, str], dict[object, object]] = {
+    (TerrainCfg, "curriculum_promotion"): {"standing": "success"},
+}
+
+
 def _from_dict(cls, data):
     if data is None:
         return None
@@ -655,6 +661,8 @@ def _from_dict(cls, data):
             value = Range(**value)
         elif isinstance(value, list):
             value = tuple(value)
+        if (cls, key) in REMOVED_VALUES:
+            value = REMOVED_VALUES[cls, key].get(value, value)
         kwargs[key] = value
     for (owner, key), value in ADDED_LATER.items():
         if cls is owner and key not in data:

@@ -165,11 +165,11 @@ def test_success_detection(stand_env):
     assert start >= 60 and first_success[4] == start + 100
 
 
-@pytest.mark.parametrize("promotion", ["standing", "upright", "success"])
-def test_a_time_out_standing_moves_the_curriculum_up_only_under_standing_promotion(promotion):
+@pytest.mark.parametrize("promotion", ["upright", "success"])
+def test_a_time_out_standing_moves_the_curriculum_up_only_under_upright_promotion(promotion):
     """Episodes of 30 steps (shorter than the 100-step hold, so nobody can succeed): world 0 stands in
-    q_stand, world 1 lies supine. At the time-out "standing" and "upright" promotion move the standing world
-    a level up, "success" moves it down; the supine world goes down under all three."""
+    q_stand, world 1 lies supine. At the time-out "upright" promotion moves the standing world a level up,
+    "success" moves it down; the supine world goes down under both."""
     cfg = flat_cfg(2, spawn_upright=True, episode_length=30)
     cfg.randomization = randomization_preset("none")
     cfg.reset = dataclasses.replace(cfg.reset, max_drop=0.0)

@@ -484,8 +484,7 @@ def never(s: StepState, p: terminations.TerminationParams, w: int) -> bool:
 def test_a_new_condition_is_one_function_and_one_table_entry():
     """A throwaway condition added to the table is asked by the termination kernel (nothing succeeds any more)
     and shows up in the per-condition kernel and its NumPy reference."""
-    conds = (*terminations.CONDITIONS, terminations.Condition("never", never, lambda s, p: np.zeros(len(s.q), bool),
-                                                               at_time_out=False))
+    conds = (*terminations.CONDITIONS, terminations.Condition("never", never, lambda s, p: np.zeros(len(s.q), bool)))
     assert run_termination([1] * 5)[-1][0] == 1
     out = run_termination([1] * 20, conditions=conds)
     assert all(o[0] == 0 for o in out) and out[-1][1] == 1
@@ -594,20 +593,18 @@ def test_curriculum_kernel_matches_the_reference_rule():
 
 
 def test_promotion_kernel_matches_a_numpy_reference():
-    """Curriculum promotion: success always; with "standing" also a time-out whose last step met the success
-    rule, with "upright" one whose last step was level, tall enough and trunk-free; never a time-out lying or
-    low."""
+    """Curriculum promotion: success always; with "upright" also a time-out whose last step was level, tall
+    enough and trunk-free, whatever its feet and speeds; never a time-out lying or low."""
     n = 5000
     success = (RNG.random(n) > 0.8).astype(np.int32)
     time_out = ((RNG.random(n) > 0.4) & (success == 0)).astype(np.int32)
     s, p = standing_inputs(n)
-    at_end = [c for c in terminations.CONDITIONS if c.at_time_out]
-    assert [c.name for c in at_end] == [c.name for c in terminations.CONDITIONS]
     pose = [c for c in terminations.CONDITIONS if c.pose]
     assert [c.name for c in pose] == ["level", "tall_enough", "trunk_free"]
-    standing = terminations.reference_conditions(at_end, struct_numpy(s), struct_numpy(p)).all(1)
-    upright = terminations.reference_conditions(pose, struct_numpy(s), struct_numpy(p)).all(1)
-    ended = {"success": np.zeros(n, bool), "standing": standing, "upright": upright}
+    ns, np_ = struct_numpy(s), struct_numpy(p)
+    upright = terminations.reference_conditions(pose, ns, np_).all(1)
+    stable = terminations.reference_conditions(terminations.CONDITIONS, ns, np_).all(1)
+    ended = {"success": np.zeros(n, bool), "upright": upright}
     for promotion, ended_well in ended.items():
         out = wp.zeros(n, dtype=int, device=DEV)
         terminations.launch_promotion(terminations.CONDITIONS, wp.array(success, dtype=int, device=DEV),
@@ -615,8 +612,8 @@ def test_promotion_kernel_matches_a_numpy_reference():
                                       device=DEV)
         ref = (success == 1) | ((time_out == 1) & ended_well)
         np.testing.assert_array_equal(out.numpy().astype(bool), ref)
-    assert ((time_out == 1) & standing).sum() > 20 and ((time_out == 1) & ~upright).sum() > 20
-    assert ((time_out == 1) & upright & ~standing).sum() > 20  # "upright" promotes more than "standing"
+    assert ((time_out == 1) & ~upright).sum() > 20  # time-outs lying or low are in the sample, and stay
+    assert ((time_out == 1) & upright & ~stable).sum() > 20  # upright ones that fail the feet or speeds go up
 
 
 def test_height_map_on_a_stair_tile_matches_the_exact_geometry():

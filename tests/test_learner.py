@@ -564,6 +564,21 @@ def test_a_config_saved_before_later_fields_existed_loads_with_their_old_behavio
     assert loaded.ppo.symmetry_loss_coef == 0.0 and loaded.ppo.min_learning_rate == 1.0e-5
 
 
+def test_a_config_saved_with_a_removed_curriculum_promotion_loads_with_its_replacement():
+    """The shipped policy was trained under "standing", a promotion this version no longer has: its
+    checkpoint loads with "success" (what it behaved like) instead of failing validation."""
+    from afr_newton.checkpoint import load_checkpoint
+    from afr_newton.config import TrainCfg, to_dict, train_cfg_from_dict
+    from afr_newton.policies import POLICY_DIR
+    from afr_newton.runner import config_from_checkpoint
+
+    shipped = POLICY_DIR / "go1_flat" / "checkpoint.pt"
+    assert load_checkpoint(shipped)["config"]["env"]["terrain"]["curriculum_promotion"] == "standing"
+    assert config_from_checkpoint(shipped).env.terrain.curriculum_promotion == "success"
+    data = to_dict(TrainCfg())
+    assert train_cfg_from_dict(data).env.terrain.curriculum_promotion == "upright"  # current values read as saved
+
+
 def test_set_overrides_parse_each_field_type_and_name_what_exists():
     import pytest
 

@@ -2,8 +2,8 @@
 
 Stable standing is the conjunction of the conditions declared once in ``CONDITIONS``. A condition is a
 ``@wp.func`` ``(s: StepState, p: TerminationParams, w: int) -> bool`` plus one ``Condition`` entry: its name,
-the function, its NumPy reference, and whether it is also asked of an episode that timed out standing (the
-"standing" curriculum promotion). ``termination_kernel``, ``promotion_kernel`` and the per-condition
+the function, its NumPy reference, and whether it is also asked of the last step of an episode that timed out
+(the "upright" curriculum promotion). ``termination_kernel``, ``promotion_kernel`` and the per-condition
 ``conditions_kernel`` are generated from the table (``kernels_for``); a new condition is one function and
 one entry (and, for a new input, one field of ``state.StepState`` or ``TerminationParams``).
 """
@@ -83,21 +83,19 @@ class Condition:
     name: str
     func: wp.Function  # (s: StepState, p: TerminationParams, w: int) -> bool
     reference: Callable[[SimpleNamespace, SimpleNamespace], np.ndarray]  # the same in NumPy, (N,) bool
-    at_time_out: bool  # also asked of the last step of a time-out for the "standing" promotion
     pose: bool = False  # also asked of the last step of a time-out for the "upright" promotion
 
 
 #: Stable standing (config.SuccessCfg): all of these.
 CONDITIONS: tuple[Condition, ...] = (
     Condition("level", level, lambda s, p: (s.gravity_b[:, 2] <= p.max_gravity_z)
-              | ((s.foot_contact.sum(1) >= 4) & (s.plane_cos >= -p.max_gravity_z)), True, True),
-    Condition("tall_enough", tall_enough, lambda s, p: s.stance_height >= p.min_height, True, True),
-    Condition("trunk_free", trunk_free, lambda s, p: s.trunk_contact < 0.5, True, True),
-    Condition("feet_loaded", feet_loaded, lambda s, p: s.foot_contact.sum(1) >= p.min_feet, True),
-    Condition("still_linear", still_linear, lambda s, p: np.linalg.norm(s.base_lin_vel, axis=1) < p.max_lin_speed,
-              True),
+              | ((s.foot_contact.sum(1) >= 4) & (s.plane_cos >= -p.max_gravity_z)), pose=True),
+    Condition("tall_enough", tall_enough, lambda s, p: s.stance_height >= p.min_height, pose=True),
+    Condition("trunk_free", trunk_free, lambda s, p: s.trunk_contact < 0.5, pose=True),
+    Condition("feet_loaded", feet_loaded, lambda s, p: s.foot_contact.sum(1) >= p.min_feet),
+    Condition("still_linear", still_linear, lambda s, p: np.linalg.norm(s.base_lin_vel, axis=1) < p.max_lin_speed),
     Condition("still_angular", still_angular,
-              lambda s, p: np.linalg.norm(s.base_ang_vel, axis=1) < p.max_ang_speed, True),
+              lambda s, p: np.linalg.norm(s.base_ang_vel, axis=1) < p.max_ang_speed),
 )
 
 
@@ -121,10 +119,8 @@ class TerminationKernels:
 
 
 @functools.cache
-def _kernels(funcs: tuple[wp.Function, ...], at_time_out: tuple[bool, ...],
-             pose: tuple[bool, ...]) -> TerminationKernels:
+def _kernels(funcs: tuple[wp.Function, ...], pose: tuple[bool, ...]) -> TerminationKernels:
     is_stable_standing = _all_of(funcs)
-    ended_standing = _all_of(tuple(f for f, keep in zip(funcs, at_time_out, strict=True) if keep))
     ended_upright = _all_of(tuple(f for f, keep in zip(funcs, pose, strict=True) if keep))
 
     def termination_kernel(
@@ -176,16 +172,12 @@ def _kernels(funcs: tuple[wp.Function, ...], at_time_out: tuple[bool, ...],
         promote: wp.array[int],
     ):
         """Whether an episode that ended on this step moves its world one curriculum level up
-        (``CURRICULUM_PROMOTION[promotion]``, TerrainCfg.curriculum_promotion): success; or also a time-out whose last
-        step passed the conditions with ``at_time_out`` ("standing") or with ``pose`` ("upright"). Only read
-        for worlds that are done."""
+        (``CURRICULUM_PROMOTION[promotion]``, TerrainCfg.curriculum_promotion): success; with "upright" also a
+        time-out whose last step passed the conditions marked ``pose``. Only read for worlds that are done."""
         w = wp.tid()
         up = success[w] != 0
-        if time_out[w] != 0:
-            if promotion == wp.static(CURRICULUM_PROMOTION.index("standing")):
-                up = up or ended_standing(s, p, w)
-            elif promotion == wp.static(CURRICULUM_PROMOTION.index("upright")):
-                up = up or ended_upright(s, p, w)
+        if time_out[w] != 0 and promotion == wp.static(CURRICULUM_PROMOTION.index("upright")):
+            up = up or ended_upright(s, p, w)
         promote[w] = wp.where(up, 1, 0)
 
     def conditions_kernel(
@@ -206,8 +198,7 @@ def _kernels(funcs: tuple[wp.Function, ...], at_time_out: tuple[bool, ...],
 
 def kernels_for(conditions: Sequence[Condition]) -> TerminationKernels:
     """The kernels whose stable-standing test is the conjunction of ``conditions`` (built once per table)."""
-    return _kernels(tuple(c.func for c in conditions), tuple(c.at_time_out for c in conditions),
-                    tuple(c.pose for c in conditions))
+    return _kernels(tuple(c.func for c in conditions), tuple(c.pose for c in conditions))
 
 
 _default = kernels_for(CONDITIONS)
