@@ -306,6 +306,8 @@ def cmd_terrain(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .config import TrainCfg  # standard library only: cheap at start-up
+
     p = argparse.ArgumentParser(prog="afr-newton", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -321,7 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--randomization", default="payload", choices=["table2", "payload", "none"],
                    help="payload (default): nominal link masses; table2: every row of the paper's Table II")
     t.add_argument("--steps-per-env", type=int, default=None)
-    t.add_argument("--save-interval", type=int, default=None, help="iterations between checkpoints (default 50)")
+    t.add_argument("--save-interval", type=int, default=None,
+                   help=f"iterations between checkpoints (default {TrainCfg.save_interval})")
     t.add_argument("--log-dir", default="runs")
     t.add_argument("--run-name", default="")
     t.add_argument("--resume", default=None, help="a run folder or a model_*.pt to continue from")
