@@ -1,10 +1,11 @@
-"""The ``afr-newton`` command line: train, evaluate (play), export, terrain.
+"""The ``afr-newton`` command line: train, evaluate (play), view, export, plot, terrain.
 
     afr-newton train --robot go1 --terrain all --variant afr --num-envs 4096 --iterations 1500 --device cuda
     afr-newton train --resume runs/go1_afr_all_s0            # continue where it stopped
     afr-newton evaluate runs/.../model_1500.pt --terrain all --episodes 50
     afr-newton view runs/.../model_1500.pt --terrain stairs      # viser viewer on http://127.0.0.1:8080
     afr-newton export runs/.../model_1500.pt --out exported/
+    afr-newton plot runs/go1_afr_all_s0 runs/go1_ppo_all_s0 --out plots/   # training curves (Figs. 2, 3)
     afr-newton terrain --out terrain_out/
 """
 
@@ -278,6 +279,18 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_plot(args) -> int:
+    from .plots import training_curves
+
+    paths = training_curves(args.runs, args.out)
+    if not paths:
+        print("afr-newton: error: plotting needs matplotlib; pip install -e '.[plots]'", file=sys.stderr)
+        return 2
+    for p in paths:
+        print(p)
+    return 0
+
+
 def cmd_view(args) -> int:
     from .viewer import view
 
@@ -365,6 +378,11 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--out", required=True)
     x.add_argument("--no-onnx", action="store_true")
     x.set_defaults(func=cmd_export)
+
+    pl = sub.add_parser("plot", help="training curves of runs (reward, target posture, terrain level) as PNG")
+    pl.add_argument("runs", nargs="+", metavar="RUN", help="run folders (runs/<name>) or their progress.csv")
+    pl.add_argument("--out", default="plots", help="folder for the PNGs (default plots/)")
+    pl.set_defaults(func=cmd_plot)
 
     g = sub.add_parser("terrain", help="export the terrain grid (OBJ/PLY) and a PNG overview")
     g.add_argument("--out", required=True)

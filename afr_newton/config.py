@@ -576,6 +576,34 @@ class TrainCfg:
 
 
 # ---------------------------------------------------------------------------------------------------
+# The paper's results (Table III), drawn beside ours in the evaluation's plot
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TableIIIRow:
+    """One terrain of Table III: success rate [1] and recovery time [s] of AFR and of PPO (50 episodes each)."""
+
+    afr_success: float
+    afr_time: float
+    ppo_success: float
+    ppo_time: float
+
+
+#: Table III, "Performance of AFR and PPO across Different Terrains", keyed by TERRAIN_TYPES.
+PAPER_TABLE_III: dict[str, TableIIIRow] = {
+    "slope": TableIIIRow(0.98, 1.2, 0.96, 1.2),
+    "discrete_obstacles": TableIIIRow(0.86, 1.1, 0.88, 1.7),
+    "stairs": TableIIIRow(0.76, 2.6, 0.62, 2.9),
+    "single_gaps": TableIIIRow(0.62, 1.4, 0.42, 2.5),
+    "air_beams": TableIIIRow(0.60, 1.4, 0.20, 2.6),
+    "beams": TableIIIRow(0.64, 1.9, 0.44, 2.3),
+    "sparse_stones": TableIIIRow(0.92, 1.4, 0.86, 1.5),
+    "dense_stones": TableIIIRow(0.66, 1.2, 0.52, 3.3),
+}
+
+
+# ---------------------------------------------------------------------------------------------------
 # Variants: factory functions that edit a default config
 # ---------------------------------------------------------------------------------------------------
 

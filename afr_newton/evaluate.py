@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .config import EnvCfg, ResetCfg, SuccessCfg, TerrainCfg, randomization_preset
+from .config import PAPER_TABLE_III, EnvCfg, ResetCfg, SuccessCfg, TerrainCfg, randomization_preset
 from .export import load_policy
+from .plots import success_chart, torques_png
 
 
 @dataclass
@@ -102,8 +103,9 @@ class EvalResult:
                  f"{rule['hold_steps']} steps level, four feet, trunk free, base >= {rule['min_height_fraction']} x "
                  f"standing height above the feet, |v| < {rule['max_lin_speed']} m/s, |omega| < "
                  f"{rule['max_ang_speed']} rad/s",
-                 "| terrain | episodes | success rate (95 % CI) | recovery time [s] | stance height | ended upright |",
-                 "|---|---|---|---|---|---|"]
+                 "| terrain | episodes | success rate (95 % CI) | recovery time [s] | stance height | ended upright "
+                 "| paper AFR / PPO |",
+                 "|---|---|---|---|---|---|---|"]
         for r in self.rows:
             lo, hi = r.wilson_interval
             j = r.to_json()
@@ -111,8 +113,11 @@ class EvalResult:
             rts = f"{rt['mean']:.2f} +- {rt['std']:.2f}" if rt["mean"] is not None else "-"
             sh = f"{j['stance_height_fraction']:.2f}" if j["stance_height_fraction"] is not None else "-"
             rate = f"{100 * r.success_rate:.0f}% ({100 * lo:.0f}-{100 * hi:.0f})"
+            p = PAPER_TABLE_III.get(r.terrain)
+            paper = (f"{100 * p.afr_success:.0f}% {p.afr_time:.1f} s / {100 * p.ppo_success:.0f}% {p.ppo_time:.1f} s"
+                     if p else "-")
             lines.append(f"| {r.terrain} | {r.episodes} | {rate} | "
-                         f"{rts} | {sh} | {100 * r.upright_rate:.0f}% |")
+                         f"{rts} | {sh} | {100 * r.upright_rate:.0f}% | {paper} |")
         return "\n".join(lines)
 
     def to_json(self) -> dict:
@@ -232,25 +237,6 @@ def write_result(result: EvalResult, out_dir, *, dt: float) -> list[Path]:
         csv = out / "torques.csv"
         np.savetxt(csv, result.torques, delimiter=",", header="torques [N m] per policy step, policy joint order")
         paths.append(csv)
-        try:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-        except ImportError:
-            return paths
-        t = np.arange(len(result.torques)) * dt
-        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-        for j, name in enumerate(("hip", "thigh", "calf")):
-            for leg in range(4):
-                axes[j].plot(t, result.torques[:, 3 * leg + j], label=f"leg {leg}")
-            axes[j].set_ylabel(f"{name} [N m]")
-        axes[0].legend(ncol=4, fontsize=8)
-        axes[-1].set_xlabel("time [s]")
-        fig.suptitle(f"Joint torques during one recovery ({result.robot})")
-        fig.tight_layout()
-        png = out / "torques.png"
-        fig.savefig(png, dpi=120)
-        plt.close(fig)
-        paths.append(png)
+        paths += torques_png(result.torques, dt, result.robot, out / "torques.png")
+    paths += success_chart(result, out / "success.png")
     return paths

@@ -1,6 +1,7 @@
 """The command line as a user runs it: terrain export, train + resume, evaluate, bad input."""
 
 import csv
+import importlib.util
 import json
 import os
 import stat
@@ -86,6 +87,11 @@ def test_train_resume_evaluate(tmp_path, capsys, monkeypatch):
     assert result["rows"][0]["terrain"] == "flat" and result["rows"][0]["episodes"] == 2
     assert 0.0 <= result["rows"][0]["upright_rate"] <= 1.0 and "ended upright" in (out / "evaluation.md").read_text()
     assert (out / "torques.csv").exists()
+    if importlib.util.find_spec("matplotlib") is not None:
+        assert (out / "success.png").stat().st_size > 0
+        assert main(["plot", str(run), "--out", str(tmp_path / "plots")]) == 0
+        assert {p.name for p in (tmp_path / "plots").iterdir()} == {"reward.png", "target_posture.png",
+                                                                   "terrain_level.png"}
     # the viser viewer, bound to localhost, recording its playback
     import socket
 

@@ -1,0 +1,64 @@
+"""The paper's Table III beside our evaluation (Markdown and PNG) and training curves from progress.csv."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from afr_newton.config import PAPER_TABLE_III, TERRAIN_TYPES
+from afr_newton.evaluate import EvalResult, TerrainResult
+from afr_newton.plots import read_progress, success_chart, training_curves
+
+
+def _result():
+    rows = [TerrainResult("slope", 10, 9, [1.0] * 9, 10, [0.9] * 9, [5, 5], [4, 5]),
+            TerrainResult("flat", 10, 10, [0.8] * 10, 10, [0.95] * 10, [10], [10])]
+    return EvalResult("go1", "afr", rows)
+
+
+def test_table_iii_covers_every_training_terrain():
+    assert tuple(PAPER_TABLE_III) == TERRAIN_TYPES
+    assert PAPER_TABLE_III["dense_stones"].ppo_success == 0.52 and PAPER_TABLE_III["stairs"].afr_time == 2.6
+
+
+def test_markdown_puts_the_paper_beside_ours():
+    lines = _result().table().splitlines()
+    slope = next(x for x in lines if x.startswith("| slope"))
+    flat = next(x for x in lines if x.startswith("| flat"))
+    assert slope.endswith("| 98% 1.2 s / 96% 1.2 s |") and flat.endswith("| - |")
+    assert all(x.count("|") == lines[2].count("|") for x in lines[2:])
+
+
+def _progress(path, n, reward):
+    fields = ["iteration", "mean_reward", "reward/target_posture", "mean_level", "collection_s", "learning_s"]
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(fields)
+        for i in range(n):
+            w.writerow([i + 1, reward * i, "" if i == 0 else 0.1 * i, 0.0, 0.5, 0.25])
+
+
+def test_read_progress(tmp_path):
+    run = tmp_path / "go1_afr_all_s0"
+    run.mkdir()
+    _progress(run / "progress.csv", 4, 0.1)
+    (run / "config.json").write_text('{"network": {"variant": "afr"}}')
+    label, cols = read_progress(run)
+    assert label == "go1_afr_all_s0 (afr)"
+    np.testing.assert_allclose(cols["wall_min"], np.array([0.75, 1.5, 2.25, 3.0]) / 60.0)
+    assert np.isnan(cols["reward/target_posture"][0]) and cols["mean_reward"][3] == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="no progress.csv there"):
+        read_progress(tmp_path / "missing")
+    (tmp_path / "empty.csv").write_text("iteration,mean_reward\n")
+    with pytest.raises(ValueError, match="no iterations logged yet"):
+        read_progress(tmp_path / "empty.csv")
+
+
+def test_pngs(tmp_path):
+    pytest.importorskip("matplotlib")
+    assert success_chart(_result(), tmp_path / "success.png") == [tmp_path / "success.png"]
+    _progress(tmp_path / "a.csv", 5, 0.1)
+    _progress(tmp_path / "b.csv", 3, -0.1)
+    paths = training_curves([tmp_path / "a.csv", tmp_path / "b.csv"], tmp_path / "plots")
+    assert sorted(p.name for p in paths) == ["reward.png", "target_posture.png", "terrain_level.png"]
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths + [tmp_path / "success.png"])
