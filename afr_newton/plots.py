@@ -28,6 +28,14 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, path) -> Path:
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
 def success_chart(result, path) -> list[Path]:
     """Success rate (Wilson 95 % bars) and recovery time (mean +- std over successes) per terrain of an
     ``evaluate.EvalResult``, with the paper's AFR and PPO columns beside the terrains Table III has."""
@@ -62,11 +70,7 @@ def success_chart(result, path) -> list[Path]:
     ax_t.set_ylabel("recovery time [s]")
     ax_t.set_xticks(x + shift, [n.replace("_", "\n") for n in names], fontsize=8)
     fig.suptitle(f"{result.robot}: success and recovery time per terrain (randomization {result.randomization})")
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return [out]
+    return [_save(plt, fig, path)]
 
 
 def torques_png(torques: np.ndarray, dt: float, robot: str, path) -> list[Path]:
@@ -83,11 +87,7 @@ def torques_png(torques: np.ndarray, dt: float, robot: str, path) -> list[Path]:
     axes[0].legend(ncol=4, fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"Joint torques during one recovery ({robot})")
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return [out]
+    return [_save(plt, fig, path)]
 
 
 def read_progress(run) -> tuple[str, dict[str, np.ndarray]]:
@@ -149,8 +149,5 @@ def training_curves(runs, out_dir) -> list[Path]:
         ax_w.set_xlabel("training wall time [min]")
         ax_i.set_ylabel(ylabel)
         ax_i.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=120)
-        plt.close(fig)
-        paths.append(out / fname)
+        paths.append(_save(plt, fig, out / fname))
     return paths
