@@ -63,13 +63,14 @@ def _device_default() -> str:
 # Warp modules that every training run loads and that take the longest to compile (MuJoCo Warp's forward
 # pass, Newton's collision pipeline); their names come with the pinned Newton and MuJoCo Warp.
 FIRST_RUN_MODULES = ("mujoco_warp._src.forward", "newton._src.sim.collide")
-COMPILING = "compiling kernels (first run only, about a minute)"
+# Measured on fresh machines: ~2 min on the 2-core CPU, 3-4.5 min on an H100 or H200 (16 host cores).
+COMPILING = "compiling kernels (first run only: a few minutes)"
 
 
 def kernel_cache_cold(device: str) -> bool:
     """True when Warp's kernel cache (``wp.config.kernel_cache_dir``, one folder per module and hash)
     holds no code of ``FIRST_RUN_MODULES`` compiled for ``device``'s kind (CPU or CUDA): the first run on
-    a machine, where building the env and its first steps compile kernels for about a minute. A look at
+    a machine, where building the env and its first steps compile kernels for a few minutes. A look at
     folder names, without importing the modules."""
     import warp as wp
 
