@@ -5,7 +5,7 @@
     afr-newton evaluate runs/.../model_1500.pt --terrain all --episodes 50
     afr-newton view runs/.../model_1500.pt --terrain stairs      # viser viewer on http://127.0.0.1:8080
     afr-newton export runs/.../model_1500.pt --out exported/
-    afr-newton plot runs/go1_afr_all_s0 runs/go1_ppo_all_s0 --out plots/   # training curves (Figs. 2, 3)
+    afr-newton plot runs/go1_afr_all_s0 runs/go1_ppo_all_s0 eval/ --out plots/   # curves (Figs. 2, 3), Table III
     afr-newton terrain --out terrain_out/
 """
 
@@ -281,9 +281,11 @@ def cmd_export(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .plots import training_curves
+    from .plots import evaluation_charts, is_evaluation, training_curves
 
-    paths = training_curves(args.runs, args.out)
+    evaluations = [p for p in args.runs if is_evaluation(p)]
+    runs = [p for p in args.runs if not is_evaluation(p)]
+    paths = (training_curves(runs, args.out) if runs else []) + evaluation_charts(evaluations, args.out)
     if not paths:
         print("afr-newton: error: plotting needs matplotlib; pip install -e '.[plots]'", file=sys.stderr)
         return 2
@@ -380,8 +382,10 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--no-onnx", action="store_true")
     x.set_defaults(func=cmd_export)
 
-    pl = sub.add_parser("plot", help="training curves of runs (reward, target posture, terrain level) as PNG")
-    pl.add_argument("runs", nargs="+", metavar="RUN", help="run folders (runs/<name>) or their progress.csv")
+    pl = sub.add_parser("plot", help="PNGs: training curves of runs (reward, target posture, terrain level) and "
+                                     "evaluations beside the paper's Table III")
+    pl.add_argument("runs", nargs="+", metavar="RUN_OR_EVALUATION",
+                    help="run folders (runs/<name>) or their progress.csv; evaluation.json files or their folders")
     pl.add_argument("--out", default="plots", help="folder for the PNGs (default plots/)")
     pl.set_defaults(func=cmd_plot)
 

@@ -238,5 +238,5 @@ def write_result(result: EvalResult, out_dir, *, dt: float) -> list[Path]:
         np.savetxt(csv, result.torques, delimiter=",", header="torques [N m] per policy step, policy joint order")
         paths.append(csv)
         paths += torques_png(result.torques, dt, result.robot, out / "torques.png")
-    paths += success_chart(result, out / "success.png")
+    paths += success_chart(result.to_json(), out / "success.png")
     return paths

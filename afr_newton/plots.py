@@ -13,7 +13,7 @@ import numpy as np
 
 from .config import PAPER_TABLE_III
 
-__all__ = ["success_chart", "torques_png", "read_progress", "training_curves"]
+__all__ = ["success_chart", "torques_png", "read_progress", "training_curves", "is_evaluation", "evaluation_charts"]
 
 
 def _pyplot():
@@ -36,26 +36,30 @@ def _save(plt, fig, path) -> Path:
     return out
 
 
-def success_chart(result, path) -> list[Path]:
+def success_chart(evaluation: dict, path) -> list[Path]:
     """Success rate (Wilson 95 % bars) and recovery time (mean +- std over successes) per terrain of an
-    ``evaluate.EvalResult``, with the paper's AFR and PPO columns beside the terrains Table III has."""
+    evaluation in the ``evaluation.json`` schema (``EvalResult.to_json``, any simulator's), with the paper's
+    AFR and PPO columns beside the terrains Table III has."""
     plt = _pyplot()
-    if plt is None or not result.rows:
+    rows = evaluation.get("rows", [])
+    if plt is None or not rows:
         return []
-    names = [r.terrain for r in result.rows]
+    names = [r["terrain"] for r in rows]
     x = np.arange(len(names))
     paper = [PAPER_TABLE_III.get(n) for n in names]
     has_paper = any(p is not None for p in paper)
     width = 0.27 if has_paper else 0.6
     fig, (ax_s, ax_t) = plt.subplots(2, 1, figsize=(max(6.0, 1.1 * len(names) + 2.0), 7.0), sharex=True)
 
-    rate = np.array([r.success_rate for r in result.rows])
-    ci = np.array([r.wilson_interval for r in result.rows])
-    ours = f"ours ({result.variant}, {result.rows[0].episodes} episodes)"
+    def value(v):
+        return np.nan if v is None else v
+
+    rate = np.array([r["success_rate"] for r in rows])
+    ci = np.array([r["success_rate_wilson95"] for r in rows])
+    ours = f"ours ({evaluation.get('variant', '?')}, {rows[0]['episodes']} episodes)"
     ax_s.bar(x, 100 * rate, width, yerr=100 * np.abs(ci.T - rate), capsize=3, label=ours, color="C0")
-    rt = [r.to_json()["recovery_time_s"] for r in result.rows]
-    mean = np.array([t["mean"] if t["mean"] is not None else np.nan for t in rt])
-    std = np.array([t["std"] if t["std"] is not None else np.nan for t in rt])
+    mean = np.array([value(r["recovery_time_s"]["mean"]) for r in rows])
+    std = np.array([value(r["recovery_time_s"]["std"]) for r in rows])
     ax_t.bar(x, mean, width, yerr=std, capsize=3, color="C0")
     if has_paper:
         for k, (label, color) in enumerate((("paper AFR", "C1"), ("paper PPO", "C2"))):
@@ -69,7 +73,8 @@ def success_chart(result, path) -> list[Path]:
     ax_s.legend(fontsize=8, loc="upper center", ncol=3)
     ax_t.set_ylabel("recovery time [s]")
     ax_t.set_xticks(x + shift, [n.replace("_", "\n") for n in names], fontsize=8)
-    fig.suptitle(f"{result.robot}: success and recovery time per terrain (randomization {result.randomization})")
+    fig.suptitle(f"{evaluation.get('robot', '?')}: success and recovery time per terrain "
+                 f"(randomization {evaluation.get('randomization', '?')})")
     return [_save(plt, fig, path)]
 
 
@@ -101,6 +106,8 @@ def read_progress(run) -> tuple[str, dict[str, np.ndarray]]:
         rows = list(csv.DictReader(f))
     if not rows:
         raise ValueError(f"{csv_path}: no iterations logged yet")
+    if "iteration" not in rows[0]:
+        raise ValueError(f"{csv_path}: not a progress.csv (no iteration column); give a run folder or its progress.csv")
 
     def num(v):
         try:
@@ -148,6 +155,36 @@ def training_curves(runs, out_dir) -> list[Path]:
         ax_i.set_xlabel("iteration")
         ax_w.set_xlabel("training wall time [min]")
         ax_i.set_ylabel(ylabel)
-        ax_i.legend(fontsize=8)
+        if ax_i.get_legend_handles_labels()[0]:
+            ax_i.legend(fontsize=8)
         paths.append(_save(plt, fig, out / fname))
     return paths
+
+
+def is_evaluation(path) -> bool:
+    """An ``evaluation.json``-schema file, or a folder holding ``evaluation.json`` and no progress.csv."""
+    p = Path(path)
+    if p.is_dir():
+        return (p / "evaluation.json").is_file() and not (p / "progress.csv").is_file()
+    return p.suffix == ".json"
+
+
+def evaluation_charts(paths, out_dir) -> list[Path]:
+    """``success_<name>.png`` per evaluation (``success_chart``): name is the file's stem, or its folder's name
+    for a file called evaluation.json."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for path in paths:
+        p = Path(path)
+        f = p / "evaluation.json" if p.is_dir() else p
+        try:
+            evaluation = json.loads(f.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{f}: not a readable evaluation.json ({exc}); give the file `afr-newton evaluate "
+                             f"--out DIR` wrote") from None
+        if not isinstance(evaluation, dict) or "rows" not in evaluation:
+            raise ValueError(f"{f}: no 'rows' in it; give the evaluation.json that `afr-newton evaluate` wrote")
+        name = f.parent.name if f.name == "evaluation.json" else f.stem
+        written += success_chart(evaluation, out / f"success_{name}.png")
+    return written

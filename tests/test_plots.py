@@ -1,13 +1,15 @@
 """The paper's Table III beside our evaluation (Markdown and PNG) and training curves from progress.csv."""
 
 import csv
+import json
 
 import numpy as np
 import pytest
 
+from afr_newton.cli import main
 from afr_newton.config import PAPER_TABLE_III, TERRAIN_TYPES
 from afr_newton.evaluate import EvalResult, TerrainResult
-from afr_newton.plots import read_progress, success_chart, training_curves
+from afr_newton.plots import evaluation_charts, is_evaluation, read_progress, success_chart, training_curves
 
 
 def _result():
@@ -52,13 +54,42 @@ def test_read_progress(tmp_path):
     (tmp_path / "empty.csv").write_text("iteration,mean_reward\n")
     with pytest.raises(ValueError, match="no iterations logged yet"):
         read_progress(tmp_path / "empty.csv")
+    (tmp_path / "notes.md").write_text("# a heading\nsome text\n")
+    with pytest.raises(ValueError, match="not a progress.csv"):
+        read_progress(tmp_path / "notes.md")
+
+
+def test_evaluations_are_told_from_runs(tmp_path):
+    ev = tmp_path / "eval"
+    ev.mkdir()
+    (ev / "evaluation.json").write_text(json.dumps(_result().to_json()))
+    run = tmp_path / "run"
+    run.mkdir()
+    _progress(run / "progress.csv", 2, 0.1)
+    assert is_evaluation(ev) and is_evaluation(ev / "evaluation.json") and not is_evaluation(run)
+    (tmp_path / "config.json").write_text('{"network": {}}')
+    with pytest.raises(ValueError, match="no 'rows' in it"):
+        evaluation_charts([tmp_path / "config.json"], tmp_path / "out")
 
 
 def test_pngs(tmp_path):
     pytest.importorskip("matplotlib")
-    assert success_chart(_result(), tmp_path / "success.png") == [tmp_path / "success.png"]
+    assert success_chart(_result().to_json(), tmp_path / "success.png") == [tmp_path / "success.png"]
     _progress(tmp_path / "a.csv", 5, 0.1)
     _progress(tmp_path / "b.csv", 3, -0.1)
     paths = training_curves([tmp_path / "a.csv", tmp_path / "b.csv"], tmp_path / "plots")
     assert sorted(p.name for p in paths) == ["reward.png", "target_posture.png", "terrain_level.png"]
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths + [tmp_path / "success.png"])
+
+
+def test_plot_command(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    ev = tmp_path / "eval"
+    ev.mkdir()
+    (ev / "evaluation.json").write_text(json.dumps(_result().to_json()))
+    _progress(tmp_path / "a.csv", 3, 0.1)
+    assert main(["plot", str(tmp_path / "a.csv"), str(ev), "--out", str(tmp_path / "plots")]) == 0
+    assert {p.name for p in (tmp_path / "plots").iterdir()} == {"reward.png", "target_posture.png",
+                                                               "terrain_level.png", "success_eval.png"}
+    assert main(["plot", str(tmp_path / "missing"), "--out", str(tmp_path / "plots")]) == 2
+    assert "no progress.csv there" in capsys.readouterr().err
