@@ -229,8 +229,9 @@ def evaluate_checkpoint(checkpoint, *, terrains=("all",), episodes: int = 50, ro
 def write_result(result: EvalResult, out_dir, *, dt: float) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    data = result.to_json()
     paths = [out / "evaluation.json"]
-    paths[0].write_text(json.dumps(result.to_json(), indent=2, allow_nan=False))
+    paths[0].write_text(json.dumps(data, indent=2, allow_nan=False))
     (out / "evaluation.md").write_text(result.table() + "\n")
     paths.append(out / "evaluation.md")
     if result.torques is not None and len(result.torques):
@@ -238,5 +239,5 @@ def write_result(result: EvalResult, out_dir, *, dt: float) -> list[Path]:
         np.savetxt(csv, result.torques, delimiter=",", header="torques [N m] per policy step, policy joint order")
         paths.append(csv)
         paths += torques_png(result.torques, dt, result.robot, out / "torques.png")
-    paths += success_chart(result.to_json(), out / "success.png")
+    paths += success_chart(data, out / "success.png")
     return paths
