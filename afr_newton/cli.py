@@ -283,8 +283,9 @@ def cmd_export(args) -> int:
 def cmd_plot(args) -> int:
     from .plots import evaluation_charts, is_evaluation, training_curves
 
-    evaluations = [p for p in args.runs if is_evaluation(p)]
-    runs = [p for p in args.runs if not is_evaluation(p)]
+    kinds = [is_evaluation(p) for p in args.runs]
+    evaluations = [p for p, ev in zip(args.runs, kinds, strict=True) if ev]
+    runs = [p for p, ev in zip(args.runs, kinds, strict=True) if not ev]
     paths = (training_curves(runs, args.out) if runs else []) + evaluation_charts(evaluations, args.out)
     if not paths:
         print("afr-newton: error: plotting needs matplotlib; pip install -e '.[plots]'", file=sys.stderr)
@@ -383,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.set_defaults(func=cmd_export)
 
     pl = sub.add_parser("plot", help="PNGs: training curves of runs (reward, target posture, terrain level) and "
-                                     "evaluations beside the paper's Table III")
+                                     "evaluations beside the paper's Table III and by level")
     pl.add_argument("runs", nargs="+", metavar="RUN_OR_EVALUATION",
                     help="run folders (runs/<name>) or their progress.csv; evaluation.json files or their folders")
     pl.add_argument("--out", default="plots", help="folder for the PNGs (default plots/)")

@@ -28,7 +28,7 @@ import torch
 
 from .config import PAPER_TABLE_III, EnvCfg, ResetCfg, SuccessCfg, TerrainCfg, randomization_preset
 from .export import load_policy
-from .plots import success_chart, torques_png
+from .plots import has_levels, level_chart, success_chart, torques_png
 
 
 @dataclass
@@ -226,13 +226,33 @@ def evaluate_checkpoint(checkpoint, *, terrains=("all",), episodes: int = 50, ro
     return result
 
 
+def level_table(evaluation: dict) -> str:
+    """Successes / episodes per terrain and difficulty level of an ``evaluation.json``-schema evaluation
+    (Markdown); empty when no terrain has two levels with episodes (``plots.has_levels``)."""
+    if not has_levels(evaluation):
+        return ""
+    rows = evaluation["rows"]
+    num_levels = max(len(r.get("levels", [])) for r in rows)
+    lines = ["success by difficulty level (successes / episodes)",
+             "| terrain | " + " | ".join(str(k) for k in range(num_levels)) + " |",
+             "|---|" + "---|" * num_levels]
+    for r in rows:
+        cells = ["-"] * num_levels
+        for v in r.get("levels", []):
+            if v["episodes"]:
+                cells[v["level"]] = f"{v['successes']}/{v['episodes']}"
+        lines.append(f"| {r['terrain']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def write_result(result: EvalResult, out_dir, *, dt: float) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     data = result.to_json()
     paths = [out / "evaluation.json"]
     paths[0].write_text(json.dumps(data, indent=2, allow_nan=False))
-    (out / "evaluation.md").write_text(result.table() + "\n")
+    levels = level_table(data)
+    (out / "evaluation.md").write_text(result.table() + "\n" + (f"\n{levels}\n" if levels else ""))
     paths.append(out / "evaluation.md")
     if result.torques is not None and len(result.torques):
         csv = out / "torques.csv"
@@ -240,4 +260,5 @@ def write_result(result: EvalResult, out_dir, *, dt: float) -> list[Path]:
         paths.append(csv)
         paths += torques_png(result.torques, dt, result.robot, out / "torques.png")
     paths += success_chart(data, out / "success.png")
+    paths += level_chart(data, out / "success_by_level.png")
     return paths

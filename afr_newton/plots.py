@@ -1,6 +1,6 @@
-"""PNG figures: an evaluation beside the paper's Table III, the torques of one recovery, and training curves
-(the analogues of the paper's Figs. 2 and 3) from runs' progress.csv. matplotlib is optional (the ``plots``
-extra): without it every function here writes nothing and returns no paths."""
+"""PNG figures: an evaluation beside the paper's Table III and by difficulty level, the torques of one recovery,
+and training curves (the analogues of the paper's Figs. 2 and 3) from runs' progress.csv. matplotlib is optional
+(the ``plots`` extra): without it every function here writes nothing and returns no paths."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ import numpy as np
 
 from .config import PAPER_TABLE_III
 
-__all__ = ["success_chart", "torques_png", "read_progress", "training_curves", "is_evaluation", "evaluation_charts"]
+__all__ = ["success_chart", "has_levels", "level_chart", "torques_png", "read_progress", "training_curves",
+           "is_evaluation", "evaluation_charts"]
 
 
 def _pyplot():
@@ -75,6 +76,35 @@ def success_chart(evaluation: dict, path) -> list[Path]:
     ax_t.set_xticks(x + shift, [n.replace("_", "\n") for n in names], fontsize=8)
     fig.suptitle(f"{evaluation.get('robot', '?')}: success and recovery time per terrain "
                  f"(randomization {evaluation.get('randomization', '?')})")
+    return [_save(plt, fig, path)]
+
+
+def has_levels(evaluation: dict) -> bool:
+    """Whether some terrain of an ``evaluation.json``-schema evaluation has episodes on two or more levels."""
+    return any(sum(v["episodes"] > 0 for v in r.get("levels", [])) > 1 for r in evaluation.get("rows", []))
+
+
+def level_chart(evaluation: dict, path) -> list[Path]:
+    """Success rate per terrain (rows) and difficulty level (columns) of an ``evaluation.json``-schema
+    evaluation, each cell annotated with successes / episodes; nothing when no terrain has two levels."""
+    plt = _pyplot()
+    rows = evaluation.get("rows", [])
+    if plt is None or not has_levels(evaluation):
+        return []
+    num_levels = max(len(r.get("levels", [])) for r in rows)
+    rate = np.full((len(rows), num_levels), np.nan)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * num_levels, 1.0 + 0.5 * len(rows)))
+    for i, r in enumerate(rows):
+        for v in r.get("levels", []):
+            if v["episodes"]:
+                rate[i, v["level"]] = 100.0 * v["successes"] / v["episodes"]
+                ax.text(v["level"], i, f"{v['successes']}/{v['episodes']}", ha="center", va="center", fontsize=7)
+    image = ax.imshow(rate, vmin=0, vmax=100, cmap="RdYlGn", aspect="auto")
+    fig.colorbar(image, ax=ax, label="success rate [%]")
+    ax.set_xticks(range(num_levels))
+    ax.set_yticks(range(len(rows)), [r["terrain"] for r in rows], fontsize=8)
+    ax.set_xlabel("difficulty level")
+    ax.set_title(f"{evaluation.get('robot', '?')} ({evaluation.get('variant', '?')}): success by level", fontsize=10)
     return [_save(plt, fig, path)]
 
 
@@ -170,8 +200,8 @@ def is_evaluation(path) -> bool:
 
 
 def evaluation_charts(paths, out_dir) -> list[Path]:
-    """``success_<name>.png`` per evaluation (``success_chart``): name is the file's stem, or its folder's name
-    for a file called evaluation.json."""
+    """``success_<name>.png`` (``success_chart``) and ``success_by_level_<name>.png`` (``level_chart``, where it
+    has levels) per evaluation: name is the file's stem, or its folder's name for a file called evaluation.json."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -187,4 +217,5 @@ def evaluation_charts(paths, out_dir) -> list[Path]:
             raise ValueError(f"{f}: no 'rows' in it; give the evaluation.json that `afr-newton evaluate` wrote")
         name = f.parent.name if f.name == "evaluation.json" else f.stem
         written += success_chart(evaluation, out / f"success_{name}.png")
+        written += level_chart(evaluation, out / f"success_by_level_{name}.png")
     return written

@@ -8,8 +8,15 @@ import pytest
 
 from afr_newton.cli import main
 from afr_newton.config import PAPER_TABLE_III, TERRAIN_TYPES
-from afr_newton.evaluate import EvalResult, TerrainResult
-from afr_newton.plots import evaluation_charts, is_evaluation, read_progress, success_chart, training_curves
+from afr_newton.evaluate import EvalResult, TerrainResult, level_table
+from afr_newton.plots import (
+    evaluation_charts,
+    is_evaluation,
+    level_chart,
+    read_progress,
+    success_chart,
+    training_curves,
+)
 
 
 def _result():
@@ -29,6 +36,14 @@ def test_markdown_puts_the_paper_beside_ours():
     flat = next(x for x in lines if x.startswith("| flat"))
     assert slope.endswith("| 98% 1.2 s / 96% 1.2 s |") and flat.endswith("| - |")
     assert all(x.count("|") == lines[2].count("|") for x in lines[2:])
+
+
+def test_level_table():
+    lines = level_table(_result().to_json()).splitlines()
+    assert lines[1] == "| terrain | 0 | 1 |"
+    assert "| slope | 4/5 | 5/5 |" in lines and "| flat | 10/10 | - |" in lines
+    one_level = EvalResult("go1", "afr", [TerrainResult("flat", 10, 10, [0.8] * 10, 10, [0.95] * 10, [10], [10])])
+    assert level_table(one_level.to_json()) == ""
 
 
 def _progress(path, n, reward):
@@ -79,7 +94,11 @@ def test_pngs(tmp_path):
     _progress(tmp_path / "b.csv", 3, -0.1)
     paths = training_curves([tmp_path / "a.csv", tmp_path / "b.csv"], tmp_path / "plots")
     assert sorted(p.name for p in paths) == ["reward.png", "target_posture.png", "terrain_level.png"]
-    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths + [tmp_path / "success.png"])
+    assert level_chart(_result().to_json(), tmp_path / "levels.png") == [tmp_path / "levels.png"]
+    one_level = EvalResult("go1", "afr", _result().rows[1:]).to_json()
+    assert level_chart(one_level, tmp_path / "none.png") == [] and not (tmp_path / "none.png").exists()
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths + [tmp_path / "success.png",
+                                                                           tmp_path / "levels.png"])
 
 
 def test_plot_command(tmp_path, capsys):
@@ -90,6 +109,7 @@ def test_plot_command(tmp_path, capsys):
     _progress(tmp_path / "a.csv", 3, 0.1)
     assert main(["plot", str(tmp_path / "a.csv"), str(ev), "--out", str(tmp_path / "plots")]) == 0
     assert {p.name for p in (tmp_path / "plots").iterdir()} == {"reward.png", "target_posture.png",
-                                                               "terrain_level.png", "success_eval.png"}
+                                                               "terrain_level.png", "success_eval.png",
+                                                               "success_by_level_eval.png"}
     assert main(["plot", str(tmp_path / "missing"), "--out", str(tmp_path / "plots")]) == 2
     assert "no progress.csv there" in capsys.readouterr().err
