@@ -2,13 +2,14 @@
 `afr-newton evaluate` of its last checkpoint; the table compares the arms per terrain, per seed and pooled.
 
 Each ``--arm`` is ``name`` (the defaults) or ``name:path=value;path=value`` (any config field, as ``--set``).
-Up to ``--jobs`` runs go at once (on the CPU one per core, each with OMP_NUM_THREADS=1; several fit on one GPU
-when one run does not fill it). Run it again with the same arguments to go on after a stop: finished runs and
-evaluations are kept, a cut-off run resumes from its last checkpoint (``afr-newton train --resume``). Ctrl-C
-(or SIGTERM to the process group) makes every run save a checkpoint and stop.
+Up to ``--jobs`` runs go at once: on the CPU one per core, each with OMP_NUM_THREADS=1; on one GPU 1 (without MPS,
+processes on a GPU take turns; two at once there are not measured to be faster). Run it again with the same
+arguments to go on after a stop: finished runs and evaluations are kept, a cut-off run resumes from its last
+checkpoint (``afr-newton train --resume``). Ctrl-C (or SIGTERM to the process group) makes every run save a
+checkpoint and stop.
 
     python benchmarks/ab.py --out ab/decay --arm defaults --arm dec100:ppo.noise_correlation_decay=100 \\
-        --seeds 0 1 --jobs 2 --device cuda --num-envs 4096 --terrain all --iterations 1500 --episodes 200
+        --seeds 0 1 --jobs 1 --device cuda --num-envs 4096 --terrain all --iterations 1500 --episodes 200
     python benchmarks/ab.py --out ab/flat --arm defaults --seeds 0 1 2 --jobs 2 --device cpu --num-envs 64 \\
         --terrain flat --iterations 1000 --episodes 64
 
@@ -245,7 +246,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--arm", action="append", required=True, help="name or name:path=value;path=value")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    p.add_argument("--jobs", type=int, default=2, help="runs at once (default 2)")
+    p.add_argument("--jobs", type=int, default=None, help="runs at once (default: 2 on the CPU, 1 on a GPU)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--terrain", default="flat", help="as `afr-newton train --terrain`")
@@ -255,6 +256,8 @@ def main(argv=None) -> int:
     p.add_argument("--status-every", type=float, default=60.0, help="seconds between progress lines")
     p.add_argument("--out", required=True, help="folder for the runs, the logs and ab.md / ab.json")
     args = p.parse_args(argv)
+    if args.jobs is None:
+        args.jobs = 1 if args.device.startswith("cuda") else 2
     arms = [parse_arm(text) for text in args.arm]
     names = [name for name, _ in arms]
     if len(set(names)) != len(names):
