@@ -213,7 +213,13 @@ def card(device: str) -> str:
             return torch.cuda.get_device_name(0)
         except Exception as exc:
             return f"cuda ({exc.__class__.__name__})"
-    return f"CPU, {os.cpu_count()} cores ({platform.processor() or platform.machine()})"
+    model = platform.processor() or platform.machine()
+    try:
+        model = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                     if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"CPU, {os.cpu_count()} cores ({model})"
 
 
 def write_summary(args, jobs: list[Job], out: Path, started: str, device_card: str) -> None:
