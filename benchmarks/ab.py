@@ -235,7 +235,7 @@ def write_summary(args, jobs: list[Job], out: Path, started: str, device_card: s
             "args": {k: v for k, v in vars(args).items() if k != "arm"}, "arms": dict(map(parse_arm, args.arm)),
             "runs": runs, "summary": summary}
     (out / "ab.json").write_text(json.dumps(data, indent=2, allow_nan=False))
-    lines = [f"A/B started {started} on {device_card}: {args.num_envs} worlds, terrain {args.terrain}, "
+    lines = [f"A/B started {started} on {device_card}: {args.variant}, {args.num_envs} worlds, terrain {args.terrain}, "
              f"{args.iterations} iterations, seeds {' '.join(map(str, args.seeds))}; `afr-newton evaluate "
              f"<run>/model_{args.iterations}.pt --terrain {args.terrain} --episodes {args.episodes}`",
              "", f"`{data['command']}`", "", "success [%] (Wilson 95 % where pooled)", "",
