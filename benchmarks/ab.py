@@ -26,6 +26,7 @@ import json
 import os
 import platform
 import shlex
+import signal
 import subprocess
 import sys
 import threading
@@ -116,7 +117,7 @@ def run_job(args, job: Job, log_dir: Path, stopping: threading.Event) -> Job:
     with open(log_dir / f"{job.name}.log", "a") as log:
         for status, cmd in steps:
             if stopping.is_set():
-                job.status, job.error = "failed", "stopped before it began"
+                job.status, job.error = "failed", f"stopped before {status}"
                 return job
             job.status = status
             job.commands.append(cmd)
@@ -129,6 +130,10 @@ def run_job(args, job: Job, log_dir: Path, stopping: threading.Event) -> Job:
                 break
             if rc != 0:
                 job.status, job.error = "failed", f"{status} exited with {rc}; see logs/{job.name}.log"
+                break
+            if status == "training" and not job.checkpoint.exists():  # stopped early, its checkpoint saved
+                job.status = "failed"
+                job.error = f"training stopped at iteration {last_iteration(job.run_dir)}; run again to go on"
                 break
         else:
             job.status = "done"
@@ -239,7 +244,8 @@ def write_summary(args, jobs: list[Job], out: Path, started: str, device_card: s
              f"{args.iterations} iterations, seeds {' '.join(map(str, args.seeds))}; `afr-newton evaluate "
              f"<run>/model_{args.iterations}.pt --terrain {args.terrain} --episodes {args.episodes}`",
              "", f"`{data['command']}`", "", "success [%] (Wilson 95 % where pooled)", "",
-             table(summary, PAPER_TABLE_III), "", "| arm | changes |", "|---|---|"]
+             table(summary, PAPER_TABLE_III) if summary else "(no run has finished its evaluation yet)", "",
+             "| arm | changes |", "|---|---|"]
     lines += [f"| {name} | {'; '.join(f'`{s}`' for s in sets) or 'the defaults'} |"
               for name, sets in data["arms"].items()]
     failed = [job for job in jobs if job.status == "failed"]
@@ -280,6 +286,16 @@ def main(argv=None) -> int:
     stopping = threading.Event()
     lock = threading.Lock()
 
+    def stop(signum, frame) -> None:  # the runs got the same signal (one process group): they save and stop
+        if not stopping.is_set():
+            print(f"ab: {signal.Signals(signum).name}: every run saves a checkpoint and stops; run the same "
+                  "command again to go on", flush=True)
+        stopping.set()
+
+    # explicit handlers: a shell starts background jobs with SIGINT ignored, and Python then raises no
+    # KeyboardInterrupt
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+
     def finished(future) -> None:
         job = future.result()
         with lock:
@@ -300,9 +316,9 @@ def main(argv=None) -> int:
                                for j in jobs if j.status in ("training", "evaluating")]
                     if running:
                         print(time.strftime("%H:%M:%S ") + "; ".join(running), flush=True)
-        except KeyboardInterrupt:
-            stopping.set()  # the runs got the same signal (one process group): they save and stop
-            print("ab: stopping; every run saves a checkpoint; run the same command again to go on", flush=True)
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
     write_summary(args, jobs, out, started, device_card)
     print((out / "ab.md").read_text())
     return 0 if all(job.status == "done" for job in jobs) else 1

@@ -80,3 +80,24 @@ def test_ab_runs_trains_evaluates_and_keeps_what_is_done(tmp_path, capsys):
     capsys.readouterr()
     assert ab.main(argv) == 1
     assert [len(r["commands"]) for r in json.loads((tmp_path / "ab.json").read_text())["runs"]] == [0, 0, 1]
+
+
+def test_a_run_that_stops_early_or_is_stopped_is_not_evaluated(tmp_path, monkeypatch):
+    """A train that exits 0 without its last checkpoint (stopped by a signal, checkpoint saved) is reported as
+    stopped, not evaluated; a job that a stop request reaches before it starts runs nothing."""
+    import threading
+
+    monkeypatch.setattr(ab, "CLI", [sys.executable, "-c", "pass"])  # exits 0 and writes nothing
+    args = argparse.Namespace(device="cpu", num_envs=2, terrain="flat", variant="afr", episodes=1)
+    job = ab.Job("a", [], 0, tmp_path / "a_s0", 20)
+    job.run_dir.mkdir()
+    (job.run_dir / "progress.csv").write_text("iteration,episodes\n6,1\n7,2\n")
+    (tmp_path / "logs").mkdir()
+    ab.run_job(args, job, tmp_path / "logs", threading.Event())
+    assert job.status == "failed" and job.error == "training stopped at iteration 7; run again to go on"
+    assert [c[3] for c in job.commands] == ["train"]
+    stopped = threading.Event()
+    stopped.set()
+    job2 = ab.Job("b", [], 0, tmp_path / "b_s0", 20)
+    ab.run_job(args, job2, tmp_path / "logs", stopped)
+    assert job2.status == "failed" and job2.error == "stopped before training" and job2.commands == []
