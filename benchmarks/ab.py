@@ -237,7 +237,7 @@ def write_summary(args, jobs: list[Job], out: Path, started: str, device_card: s
              "error": job.error, "seconds": round(job.seconds, 1), "commands": [shlex.join(c) for c in job.commands]}
             for job in jobs]
     data = {"started": started, "card": device_card, "command": shlex.join([sys.executable] + sys.argv),
-            "args": {k: v for k, v in vars(args).items() if k != "arm"}, "arms": dict(map(parse_arm, args.arm)),
+            "args": {k: v for k, v in vars(args).items() if k != "arm"}, "arms": {job.arm: job.sets for job in jobs},
             "runs": runs, "summary": summary}
     (out / "ab.json").write_text(json.dumps(data, indent=2, allow_nan=False))
     lines = [f"A/B started {started} on {device_card}: {args.variant}, {args.num_envs} worlds, terrain {args.terrain}, "
