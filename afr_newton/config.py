@@ -44,6 +44,8 @@ class RewardWeights:
     action_smoothing: float = -0.05  # ||a_t - a_{t-1}||^2 + ||a_t - 2 a_{t-1} + a_{t-2}||^2 [1]
     # ours, an addition to Table I: the stillness the success rule asks for, paid upright on four feet [1]
     stand_still: float = 4.0
+    # ours, an addition to Table I: 1[a hip, thigh or calf touches the terrain] while upright [1]
+    leg_contact: float = 0.0
 
 
 #: RewardParams field -> its readings, in the order of the reward kernel's ``forms`` vector (the index is

@@ -217,8 +217,10 @@ class FallRecoveryEnv:
         # contacts
         self.foot_force = z(n, 4, dtype=wp.vec3)
         self.trunk_force = z(n)
+        self.leg_force = z(n)
         self.foot_contact = z(n, 4)
         self.trunk_contact = z(n)
+        self.leg_contact = z(n)  # 1.0 where a hip, thigh or calf touches the terrain
         self.shape_role = wp.array(sc.shape_role, dtype=wp.int32, device=dev)
         self.counters = z(contacts.NUM_COUNTERS, dtype=wp.int32)  # health counters, slots kernels/contacts.COUNTER_*
         self.nonfinite_actions = z(n, dtype=int)
@@ -299,7 +301,8 @@ class FallRecoveryEnv:
             state.StepState, gravity_b=self.gravity_b, base_height=self.base_height, base_lin_vel=self.base_lin_vel,
             base_ang_vel=self.base_ang_vel, q=self.q, qd=self.qd, qd_prev=self.qd_prev, torques=self.torques,
             actions=self.actions, actions_prev=self.actions_prev, actions_prev2=self.actions_prev2,
-            foot_contact=self.foot_contact, trunk_contact=self.trunk_contact, nonfinite=self.nonfinite,
+            foot_contact=self.foot_contact, trunk_contact=self.trunk_contact, leg_contact=self.leg_contact,
+            nonfinite=self.nonfinite,
             stance_height=self.stance_height, plane_cos=self.plane_cos)
         self.robot_consts = state.make_struct(
             state.RobotConsts, q_init=self.q_init, q_stand=self.q_stand,
@@ -445,15 +448,15 @@ class FallRecoveryEnv:
         if cfg.decimation % 2 == 1:  # keep the graph's buffers fixed: the result always lands in state_0
             self.state_1.assign(self.state_0)
             self.state_0, self.state_1 = self.state_1, self.state_0
-        self._launch(contacts.clear_contact_sensing_kernel, n, [self.foot_force, self.trunk_force])
+        self._launch(contacts.clear_contact_sensing_kernel, n, [self.foot_force, self.trunk_force, self.leg_force])
         self._launch(contacts.accumulate_contact_forces_kernel, sc.contacts.rigid_contact_max, [
             sc.contacts.rigid_contact_count, sc.contacts.rigid_contact_max, sc.contacts.rigid_contact_shape0,
             sc.contacts.rigid_contact_shape1, sc.observables.contact_f, sc.model.shape_world, self.shape_role,
-            self.foot_force, self.trunk_force,
+            self.foot_force, self.trunk_force, self.leg_force,
         ])
         self._launch(contacts.contact_states_kernel, n, [
-            self.foot_force, self.trunk_force, cfg.reward_params.contact_force_threshold,
-            self.foot_contact, self.trunk_contact,
+            self.foot_force, self.trunk_force, self.leg_force, cfg.reward_params.contact_force_threshold,
+            self.foot_contact, self.trunk_contact, self.leg_contact,
         ])
 
     def _reset_worlds(self, mask: wp.array, *, curriculum: bool = True, rigid: bool = True) -> None:
@@ -504,7 +507,8 @@ class FallRecoveryEnv:
             mask, self.episode_step, self.stand_count, self.actions, self.actions_prev, self.actions_prev2,
             self.episode_sums, self.episode_index, self.episode_start,
         ])
-        self._launch(_zero_masked_contacts_kernel, n, [mask, self.foot_force, self.foot_contact, self.trunk_contact])
+        self._launch(_zero_masked_contacts_kernel, n, [mask, self.foot_force, self.foot_contact, self.trunk_contact,
+                                                        self.leg_contact])
 
     def _observe_new_episodes(self, mask: wp.array) -> None:
         """After the masked worlds started new episodes: fresh state for every world, their first
@@ -866,6 +870,7 @@ def _zero_masked_contacts_kernel(
     foot_force: wp.array2d[wp.vec3],
     foot_contact: wp.array2d[float],
     trunk_contact: wp.array[float],
+    leg_contact: wp.array[float],
 ):
     w = wp.tid()
     if mask[w] == 0:
@@ -874,3 +879,4 @@ def _zero_masked_contacts_kernel(
         foot_force[w, f] = wp.vec3(0.0)
         foot_contact[w, f] = 0.0
     trunk_contact[w] = 0.0
+    leg_contact[w] = 0.0

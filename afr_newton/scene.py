@@ -28,7 +28,7 @@ import numpy as np
 import warp as wp
 
 from .config import EnvCfg
-from .kernels.contacts import ROLE_TRUNK
+from .kernels.contacts import ROLE_LEG, ROLE_TRUNK
 from .robots import RobotSpec
 from .terrain import TerrainGrid
 from .terrain.zones import CollisionZones, build_collision_zones
@@ -61,7 +61,7 @@ class Scene:
     policy_to_coord: np.ndarray
     policy_to_dof: np.ndarray
     body_group: np.ndarray  # per local body: 0 trunk, 1 hip, 2 thigh, 3 calf, -1 other
-    shape_role: np.ndarray  # per model shape: 0..3 foot, 4 trunk, -1 other/terrain
+    shape_role: np.ndarray  # per model shape: 0..3 foot, 4 trunk, 5 other leg link, -1 terrain
     foot_bodies: np.ndarray  # (4,) local body index of each foot (sphere centre at its origin), leg order
     foot_radius: float  # [m] radius of the foot spheres
     rigid_contact_max: int
@@ -121,6 +121,8 @@ def build_robot(spec: RobotSpec) -> tuple[newton.ModelBuilder, dict]:
             role[s] = foot_ids.index(b)
         elif b == base_id:
             role[s] = int(ROLE_TRUNK)
+        else:
+            role[s] = int(ROLE_LEG)
     info["shape_role"] = role
     info["foot_bodies"] = np.asarray(foot_ids, dtype=np.int32)
     radii = [float(robot.shape_scale[s][0]) for s in range(robot.shape_count) if 0 <= role[s] < 4]

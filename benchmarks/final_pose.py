@@ -9,7 +9,7 @@ succeeded are reset by the env, so the table covers the first episode only until
 give the mean joint offset q - q_stand per joint at the last step (policy order), the median base angular
 speed about the world axes and about the base's own roll / pitch / yaw axes, each leg's share of the last
 ``--window`` steps in contact (and the commonest sets of legs in contact), and how many worlds failed each
-part of the test there.
+part of the test there, and how many rest a hip, thigh or calf on the terrain.
 
 ``--sample`` draws the actions as training does (the policy's std times its exploration noise, correlated
 as ``PPOCfg.noise_correlation`` says) instead of the mean: how the policy fares under the noise that the
@@ -96,6 +96,7 @@ def main() -> None:
         pose["gz"] = info["gravity"][:, 2].cpu().numpy()[r]
         pose["feet"] = feet.sum(axis=1)[r]
         pose["trunk"] = env.trunk_contact.numpy()[r]
+        pose["legs"] = env.leg_contact.numpy()[r]
         pose["v"] = np.linalg.norm(env.base_lin_vel.numpy()[r], axis=1)
         pose["w_xyz"] = env.base_ang_vel.numpy()[r]  # world frame
         pose["w"] = np.linalg.norm(pose["w_xyz"], axis=1)
@@ -128,6 +129,9 @@ def main() -> None:
         fails = {"height": pose["h"] < sc.min_height_fraction, "g_z": pose["gz"] > sc.max_gravity_z,
                  "feet": pose["feet"] < sc.min_feet_in_contact, "trunk": pose["trunk"] != 0,
                  "speed": pose["v"] >= sc.max_lin_speed, "angular speed": pose["w"] >= sc.max_ang_speed}
+        print(f"worlds with a hip, thigh or calf on the terrain at the last step: {int(pose['legs'].sum())} of "
+              f"{len(pose['legs'])} ({int((pose['legs'][fails['feet']] > 0).sum())} of the {int(fails['feet'].sum())} "
+              "that fail the feet)")
         print("worlds failing each part of the test at the last step:",
               ", ".join(f"{k} {int(v.sum())} of {len(pose['h'])}" for k, v in fails.items()))
 

@@ -42,7 +42,7 @@ def test_upright_at_rest_frames_and_shapes(stand_env):
     np.testing.assert_allclose(hist.view(5, 5, OBS_DIM).numpy(), np.repeat(obs.numpy()[:, None], 5, axis=1))
     _, _, r, d, info = env.step(env.actions_for_pose(env.spec.q_stand))
     assert r.shape == (5,) and d.shape == (5,) and d.dtype == torch.bool
-    assert info["reward_terms"].shape == (5, len(env.reward_term_names)) == (5, 14) and info["torques"].shape == (5, 12)
+    assert info["reward_terms"].shape == (5, len(env.reward_term_names)) == (5, 15) and info["torques"].shape == (5, 12)
     np.testing.assert_allclose(info["reward_terms"].sum(1).numpy(), r.numpy(), rtol=1e-5, atol=1e-6)
     # standing (once the rear feet, a little shorter in the stand pose, have touched down): all four
     # feet in contact, with upward forces of about the robot's weight in total
@@ -53,6 +53,18 @@ def test_upright_at_rest_frames_and_shapes(stand_env):
     fz = e["force"].view(5, 4, 3)[:, :, 2].sum(1)
     weight = env.spec.total_mass * 9.81
     assert torch.all((fz > 0.5 * weight) & (fz < 2.0 * weight))
+    assert (env.leg_contact.numpy() == 0.0).all() and (env.trunk_contact.numpy() == 0.0).all()  # on its feet only
+
+
+def test_leg_contact_reads_a_robot_sitting_on_its_folded_legs(stand_env):
+    """env.leg_contact (the leg_contact term's reading): 0 standing on the feet, 1 once a level robot that folds
+    its legs into q_init rests on its thighs and calves, the trunk still free."""
+    env = stand_env
+    env.reset()
+    for _ in range(30):
+        env.step(env.actions_for_pose(env.spec.q_init))
+    assert (env.leg_contact.numpy() == 1.0).all() and (env.trunk_contact.numpy() == 0.0).all()
+    env.reset()
 
 
 def test_current_action_reference_aims_from_the_present_joint_angles():

@@ -39,7 +39,7 @@ def robot_consts(**given):
 def step_state(n, **given):
     """StepState for n worlds and 12 joints: the given fields, zeros for the others."""
     shapes = {"gravity_b": (n, 3), "base_lin_vel": (n, 3), "base_ang_vel": (n, 3), "base_height": (n,),
-              "trunk_contact": (n,), "foot_contact": (n, 4), "stance_height": (n,),
+              "trunk_contact": (n,), "leg_contact": (n,), "foot_contact": (n, 4), "stance_height": (n,),
               "plane_cos": (n,)}
     fields = {name: np.zeros(shapes.get(name, (n, 12)), np.float32) for name in StepState.vars}
     fields["nonfinite"] = np.zeros(n, np.int32)
@@ -66,7 +66,7 @@ def quat_rotate_inv_np(q, v):
 
 def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS):
     """Random robot states (a sixth of them upright, still and near the stand pose) as the reward kernel's
-    structs, with the default weights of ``table``."""
+    structs, with the default weights of ``table`` (leg_contact, off by default, at -1)."""
     g = RNG.normal(size=(n, 3))
     g /= np.linalg.norm(g, axis=1, keepdims=True)
     g[: n // 3] = np.array([0.0, 0.0, -1.0]) + 0.03 * RNG.normal(size=(n // 3, 3))  # some upright
@@ -75,6 +75,7 @@ def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS):
         "base_height": RNG.uniform(0.0, 0.5, n).astype(np.float32),
         "foot_contact": (RNG.random((n, 4)) > 0.5).astype(np.float32),
         "trunk_contact": (RNG.random(n) > 0.5).astype(np.float32),
+        "leg_contact": (RNG.random(n) > 0.5).astype(np.float32),
         "q": RNG.uniform(-3, 3, (n, 12)).astype(np.float32),
         "qd": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
         "qd_prev": RNG.uniform(-30, 30, (n, 12)).astype(np.float32),
@@ -100,7 +101,8 @@ def reward_inputs(n, posture_sigma=1.0, only_positive=0, table=rewards.TERMS):
     d["foot_contact"][calm] = 1.0
     d["trunk_contact"][calm] = 0.0
     d["stance_height"][calm] = RNG.uniform(0.0, 0.4, n // 6)  # some below stand_still's minimum height
-    p = struct_of(rewards.RewardCoeffs, weights=rewards.term_weights(table, RewardWeights()), upright_epsilon=0.1,
+    weights = rewards.term_weights(table, RewardWeights(leg_contact=-1.0))
+    p = struct_of(rewards.RewardCoeffs, weights=weights, upright_epsilon=0.1,
                   target_height_sigma=1.0, target_posture_sigma=posture_sigma, joint_velocity_soft_fraction=0.8,
                   joint_velocity_excess_clip=1.0, dt=0.02, scale=0.02, only_positive=only_positive,
                   still_lin_speed=0.3, still_ang_speed=0.5, still_min_height=0.1)
@@ -137,9 +139,9 @@ def test_reward_terms_match_numpy(only_positive, posture_sigma, table):
     np.testing.assert_allclose(sums, ref, rtol=2e-4, atol=1e-6)  # the terms stay unclipped
     assert (ref.sum(1) < 0).sum() >= n // 4 and (ref.sum(1) > 0).sum() >= n // 10  # both signs occur
     # the gated posture term is really gated and really paid
-    for name in ("target_posture", "stand_still"):
+    for name in ("target_posture", "stand_still", "leg_contact"):
         k = rewards.REWARD_TERMS.index(name)
-        assert (got[:, k] > 0).sum() >= n // 10 and (got[:, k] == 0).sum() >= n // 3, name
+        assert (got[:, k] != 0).sum() >= n // 10 and (got[:, k] == 0).sum() >= n // 3, name
     low = struct_numpy(s).stance_height < 0.1  # stand_still's minimum height: nothing paid below it
     assert (got[low, rewards.REWARD_TERMS.index("stand_still")] == 0).all() and low.sum() >= n // 10
 
@@ -160,11 +162,11 @@ def test_each_reading_is_a_term_of_the_same_name_and_config_names_them():
 
 
 def test_reward_weights_are_the_table_names_in_order():
-    """RewardWeights holds the weight of every Table I term (and our stand_still), by the table's names and in
-    its order; each term and reading is a @wp.func with a one-line docstring."""
+    """RewardWeights holds the weight of every Table I term (and our stand_still and leg_contact), by the table's
+    names and in its order; each term and reading is a @wp.func with a one-line docstring."""
     assert tuple(f.name for f in dataclasses.fields(RewardWeights)) == rewards.REWARD_TERMS
-    assert len(rewards.REWARD_TERMS) == 14 and all(t.weight is None for t in rewards.TERMS)
-    assert rewards.REWARD_TERMS[-1] == "stand_still"  # ours, after Table I's 13
+    assert len(rewards.REWARD_TERMS) == 15 and all(t.weight is None for t in rewards.TERMS)
+    assert rewards.REWARD_TERMS[-2:] == ("stand_still", "leg_contact")  # ours, after Table I's 13
     assert rewards.PENALTY_CURRICULUM_TERMS == (  # Table I's Motor Control and Motion Smoothness terms
         "action", "joint_torques", "joint_acceleration", "joint_velocity", "angular_velocity_limit", "action_smoothing")
     for t in (*rewards.TERMS, *(r for forms in rewards.READINGS.values() for r in forms.values())):

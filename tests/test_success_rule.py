@@ -63,7 +63,8 @@ def success_now(base, quat, feet, *, loaded=(1, 1, 1, 1), trunk=0.0, lin_vel=(0,
         state.StepState, gravity_b=arr([g_b], wp.vec3), base_height=zeros(1), base_lin_vel=arr([lin_vel], wp.vec3),
         base_ang_vel=arr([ang_vel], wp.vec3), q=zeros(1, 12), qd=zeros(1, 12), qd_prev=zeros(1, 12),
         torques=zeros(1, 12), actions=zeros(1, 12), actions_prev=zeros(1, 12), actions_prev2=zeros(1, 12),
-        foot_contact=arr([loaded]), trunk_contact=arr([trunk]), nonfinite=wp.zeros(1, dtype=int, device=DEV),
+        foot_contact=arr([loaded]), trunk_contact=arr([trunk]), leg_contact=zeros(1),
+        nonfinite=wp.zeros(1, dtype=int, device=DEV),
         stance_height=stance, plane_cos=plane)
     sc = SuccessCfg()
     p = make_struct(terminations.TerminationParams, max_gravity_z=sc.max_gravity_z,

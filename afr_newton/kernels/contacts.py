@@ -1,10 +1,11 @@
-"""Foot contacts and forces, trunk-terrain contact, and contact-buffer overflow, from Newton's
+"""Foot contacts and forces, trunk-terrain and leg-terrain contact, and contact-buffer overflow, from Newton's
 CollisionPipeline contacts and the solver's per-contact forces."""
 
 import warp as wp
 
 ROLE_NONE = wp.constant(-1)
 ROLE_TRUNK = wp.constant(4)  # roles 0..3 are the feet in leg order
+ROLE_LEG = wp.constant(5)  # a hip, thigh or calf (any robot shape on neither a foot nor the base)
 
 
 @wp.kernel
@@ -12,11 +13,13 @@ def clear_contact_sensing_kernel(
     # outputs
     foot_force: wp.array2d[wp.vec3],
     trunk_force: wp.array[float],
+    leg_force: wp.array[float],
 ):
     w = wp.tid()
     for f in range(4):
         foot_force[w, f] = wp.vec3(0.0)
     trunk_force[w] = 0.0
+    leg_force[w] = 0.0
 
 
 @wp.kernel
@@ -31,9 +34,10 @@ def accumulate_contact_forces_kernel(
     # outputs
     foot_force: wp.array2d[wp.vec3],
     trunk_force: wp.array[float],
+    leg_force: wp.array[float],
 ):
-    """Sum the world-frame contact force [N] on each foot, and the force magnitude on the trunk. The
-    force of a contact acts on shape0 (+f) and shape1 (-f)."""
+    """Sum the world-frame contact force [N] on each foot, and the force magnitudes on the trunk and on the
+    other leg links. The force of a contact acts on shape0 (+f) and shape1 (-f)."""
     i = wp.tid()
     if i >= wp.min(contact_count[0], contact_max):
         return
@@ -48,12 +52,16 @@ def accumulate_contact_forces_kernel(
         w = shape_world[s0]
         if r0 == ROLE_TRUNK:
             wp.atomic_add(trunk_force, w, wp.length(f))
+        elif r0 == ROLE_LEG:
+            wp.atomic_add(leg_force, w, wp.length(f))
         else:
             wp.atomic_add(foot_force, w, r0, f)
     if r1 >= 0:
         w = shape_world[s1]
         if r1 == ROLE_TRUNK:
             wp.atomic_add(trunk_force, w, wp.length(f))
+        elif r1 == ROLE_LEG:
+            wp.atomic_add(leg_force, w, wp.length(f))
         else:
             wp.atomic_add(foot_force, w, r1, -f)
 
@@ -62,16 +70,19 @@ def accumulate_contact_forces_kernel(
 def contact_states_kernel(
     foot_force: wp.array2d[wp.vec3],
     trunk_force: wp.array[float],
+    leg_force: wp.array[float],
     threshold: float,
     # outputs
     foot_contact: wp.array2d[float],
     trunk_contact: wp.array[float],
+    leg_contact: wp.array[float],
 ):
     """1.0 where the force magnitude exceeds ``threshold`` [N]."""
     w = wp.tid()
     for f in range(4):
         foot_contact[w, f] = wp.where(wp.length(foot_force[w, f]) > threshold, 1.0, 0.0)
     trunk_contact[w] = wp.where(trunk_force[w] > threshold, 1.0, 0.0)
+    leg_contact[w] = wp.where(leg_force[w] > threshold, 1.0, 0.0)
 
 
 @wp.func

@@ -145,6 +145,14 @@ def base_ground_contact(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -
 
 
 @wp.func
+def leg_contact(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
+    """1[a hip, thigh or calf touches the terrain] while upright: standing on the leg links, not the feet."""
+    if not upright_gate(s.gravity_b[w], p.upright_epsilon):
+        return 0.0
+    return s.leg_contact[w]
+
+
+@wp.func
 def position_limits(s: StepState, c: RobotConsts, p: RewardCoeffs, w: int) -> float:
     """The number of joints outside the soft position limits."""
     n = float(0.0)
@@ -296,6 +304,7 @@ TERMS: tuple[RewardTerm, ...] = (
     RewardTerm("angular_velocity_limit", angular_velocity_limit, _angular_velocity_limit_np, penalty=True),
     RewardTerm("action_smoothing", action_smoothing, _action_smoothing_np, penalty=True),
     RewardTerm("stand_still", stand_still, _stand_still_np),  # ours, an addition to Table I
+    RewardTerm("leg_contact", leg_contact, lambda s, c, p: np.where(_gate_np(s, p), s.leg_contact, 0.0)),  # ours
 )
 
 #: The readings of a term, chosen by ``RewardParams.<term>_form`` (config.REWARD_FORMS): "literal" is the

@@ -31,6 +31,7 @@ class StepState:
     actions_prev2: wp.array2d[float]  # a_{t-2}
     foot_contact: wp.array2d[float]  # 1.0 per foot in contact, legs in RobotSpec order
     trunk_contact: wp.array[float]  # 1.0 where the trunk touches the terrain
+    leg_contact: wp.array[float]  # 1.0 where a hip, thigh or calf touches the terrain
     nonfinite: wp.array[int]  # 0, NONFINITE or DIVERGED
     stance_height: wp.array[float]  # base height above the mean height of the four feet [m] (stance_kernel)
     plane_cos: wp.array[float]  # cos(trunk up axis, normal of the plane through the feet)
