@@ -515,11 +515,11 @@ class PPOCfg:
     # A/B learned to roll over with 0.8 and not with 0 (benchmarks/RESULTS.md, "Rolling over from supine").
     noise_correlation: float = 0.8
     # Iterations over which noise_correlation falls linearly to 0 (white noise); 0 keeps it constant. Not in
-    # the paper. A 256-world CPU run rolled over from supine by iteration 90 and then, with beta 0.8 kept,
-    # its action std rose from 0.7 to 2.3 by iteration 300 and its mean policy ended 2 % of 64 supine starts
-    # upright; with white noise from iteration 150 on, 100 %; with this decay from the start (200), 100 %
-    # too, at std 0.41 (benchmarks/RESULTS.md, "Correlated noise after the roll-over").
-    noise_correlation_decay: int = 200
+    # the paper. Kept correlated after the roll-over, the action std climbs (a 256-world CPU run: 0.7 to 2.3
+    # by iteration 300, 2 % success; "Correlated noise after the roll-over"). At 4096 GPU worlds the robots
+    # roll over by iteration ~55: 100 stops the target-height dip that 200 leaves and starts the curriculum
+    # at iteration 234-286 against 407-703 (benchmarks/RESULTS.md, "Standing up, part 24").
+    noise_correlation_decay: int = 100
     # Weight of the mirror (symmetry) loss, afr_newton/symmetry.py: the mean squared gap between the
     # policy's mean action for the left-right mirrored observation history and the mirror of its mean
     # action for the original (Mittal et al. 2024; rsl_rl's "mirror loss"). Not in the paper (ours); 0 (off)

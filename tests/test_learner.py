@@ -548,7 +548,7 @@ def test_a_config_saved_before_later_fields_existed_loads_with_their_old_behavio
     data = to_dict(TrainCfg())
     loaded = train_cfg_from_dict(data)
     assert loaded.env.randomization.rigid_body_interval == 24 and loaded.ppo.noise_correlation == 0.8
-    assert loaded.ppo.noise_correlation_decay == 200
+    assert loaded.ppo.noise_correlation_decay == 100
     del data["env"]["randomization"]["rigid_body_interval"]
     del data["ppo"]["noise_correlation"]
     del data["ppo"]["noise_correlation_decay"]

@@ -43,3 +43,13 @@ def test_the_shipped_go1_flat_stands_a_go1_up_from_supine():
     assert "go1_flat" in policies.shipped_policies()
     row = evaluate_checkpoint("go1_flat", terrains=("flat",), episodes=16, device="cpu").rows[0]
     assert row.successes >= 12 and all(0.0 < t < 7.0 for t in row.recovery_times)
+
+
+def test_the_shipped_go1_afr_stands_a_go1_up_on_a_slope():
+    """assets/policies/go1_afr (the full-grid GPU policy: 94 % of 200 supine starts on slope, benchmarks/RESULTS.md
+    part 24): at least 11 of 16 CPU evaluation episodes on slope succeed (fewer has probability ~3e-3 at 90 %)."""
+    from afr_newton.evaluate import evaluate_checkpoint
+
+    assert "go1_afr" in policies.shipped_policies()
+    row = evaluate_checkpoint("go1_afr", terrains=("slope",), episodes=16, device="cpu").rows[0]
+    assert row.successes >= 11 and all(0.0 < t < 7.0 for t in row.recovery_times)
