@@ -61,7 +61,7 @@ class Scene:
     policy_to_coord: np.ndarray
     policy_to_dof: np.ndarray
     body_group: np.ndarray  # per local body: 0 trunk, 1 hip, 2 thigh, 3 calf, -1 other
-    shape_role: np.ndarray  # per model shape: 0..3 foot, 4 trunk, 5 other leg link, -1 terrain
+    shape_role: np.ndarray  # per model shape: 0..3 foot, 4 trunk, 5 hip / thigh / calf, -1 other or terrain
     foot_bodies: np.ndarray  # (4,) local body index of each foot (sphere centre at its origin), leg order
     foot_radius: float  # [m] radius of the foot spheres
     rigid_contact_max: int
@@ -121,7 +121,7 @@ def build_robot(spec: RobotSpec) -> tuple[newton.ModelBuilder, dict]:
             role[s] = foot_ids.index(b)
         elif b == base_id:
             role[s] = int(ROLE_TRUNK)
-        else:
+        elif group[b] >= GROUP_OF["hip"]:  # a hip, thigh or calf of spec.link_groups
             role[s] = int(ROLE_LEG)
     info["shape_role"] = role
     info["foot_bodies"] = np.asarray(foot_ids, dtype=np.int32)

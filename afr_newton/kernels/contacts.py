@@ -5,7 +5,7 @@ import warp as wp
 
 ROLE_NONE = wp.constant(-1)
 ROLE_TRUNK = wp.constant(4)  # roles 0..3 are the feet in leg order
-ROLE_LEG = wp.constant(5)  # a hip, thigh or calf (any robot shape on neither a foot nor the base)
+ROLE_LEG = wp.constant(5)  # a shape on a hip, thigh or calf (RobotSpec.link_groups)
 
 
 @wp.kernel
