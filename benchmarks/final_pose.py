@@ -9,7 +9,10 @@ succeeded are reset by the env, so the table covers the first episode only until
 give the mean joint offset q - q_stand per joint at the last step (policy order), the median base angular
 speed about the world axes and about the base's own roll / pitch / yaw axes, each leg's share of the last
 ``--window`` steps in contact (and the commonest sets of legs in contact), and how many worlds failed each
-part of the test there, and how many rest a hip, thigh or calf on the terrain.
+part of the test there, and how many rest a hip, thigh or calf on the terrain. Where the worlds span several
+difficulty levels, a table per level gives the successes and, for the worlds still in their first episode
+at the last step, where their feet are: on the floor, on feature tops (stones, beams: the terrain's
+``feature_height``) or between the two (in a gap, against a side).
 
 ``--sample`` draws the actions as training does (the policy's std times its exploration noise, correlated
 as ``PPOCfg.noise_correlation`` says) instead of the mean: how the policy fares under the noise that the
@@ -77,6 +80,7 @@ def main() -> None:
     pose = {}  # the last snapshot printed
     window_start = max(0, last_step + 1 - args.window)
     window_feet = []  # (n, 4) foot contacts of every world at each step of the window
+    last_foot_z = np.zeros((n, 4))  # each world's foot heights at its last step in its first episode
 
     def pct(x):
         return " / ".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))
@@ -90,6 +94,7 @@ def main() -> None:
         feet = env.foot_contact.numpy()  # (n, 4), 1 where a foot touches
         if t >= window_start:
             window_feet.append(feet > 0)
+        last_foot_z[r] = env.foot_pos.numpy()[r][:, :, 2]  # a success's stance is its last step here
         if (t + 1) % args.every and t != last_step:
             return
         pose["h"] = info["stance_height"].cpu().numpy()[r] / spec.nominal_height
@@ -134,6 +139,36 @@ def main() -> None:
               "that fail the feet)")
         print("worlds failing each part of the test at the last step:",
               ", ".join(f"{k} {int(v.sum())} of {len(pose['h'])}" for k, v in fails.items()))
+        if np.unique(episodes.levels).size > 1:
+            foot_table(episodes, pose, last_foot_z, env.cfg.terrain.feature_height)
+
+
+FLOOR_Z = 0.10  # m: a foot centre below this is on the floor
+TOP_BAND = 0.08  # m: a foot centre above feature_height - this is on a feature top
+
+
+def foot_table(episodes, pose, foot_z, feature_height: float) -> None:
+    """Per level: successes and failures, where their feet are at the end (floor / feature tops / between,
+    shares of feet), and how many failures rest a leg link on the terrain."""
+    running_levels = episodes.levels[pose["running"]]
+
+    def where(z):
+        if not z.size:
+            return "-"
+        floor, top = z < FLOOR_Z, z > feature_height - TOP_BAND
+        return f"{floor.mean():.2f} / {top.mean():.2f} / {(~floor & ~top).mean():.2f}"
+
+    print(f"per level, where the feet are at the end (share of feet on the floor z < {FLOOR_Z} m / on tops z > "
+          f"{feature_height - TOP_BAND:.2f} m / between); failures: worlds still in their first episode")
+    print("| level | worlds | successes | their feet floor / tops / between | failures | their feet | "
+          "failures with a leg link on the terrain |")
+    print("|---|---|---|---|---|---|---|")
+    for lv in np.unique(episodes.levels):
+        sel = episodes.levels == lv
+        ok = sel & episodes.success
+        run = running_levels == lv
+        print(f"| {lv} | {int(sel.sum())} | {int(ok.sum())} | {where(foot_z[ok])} | {int(run.sum())} | "
+              f"{where(foot_z[pose['running']][run])} | {int(pose['legs'][run].sum())} |")
 
 
 if __name__ == "__main__":
