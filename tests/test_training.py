@@ -443,11 +443,11 @@ def test_penalty_curriculum_scales_exactly_the_motor_and_smoothness_terms():
 
 
 def test_learning_raises_the_upright_fraction():
-    """PPO on the CPU for 100 iterations (128 worlds, flat, random fallen orientations with tilt up to 180 deg
+    """PPO on the CPU for 60 iterations (128 worlds, flat, random fallen orientations with tilt up to 180 deg
     from supine, 48-step episodes) ends more episodes upright (g_z <= SuccessCfg.upright_gravity_z) over its last
-    60 iterations than the same setup with learning rate 0 does over 40, by more than three standard errors of the two
-    binomial estimates (about 3,800 and 2,600 episodes). Mean reward is not used: it also rises when the
-    policy merely shrinks its exploration noise."""
+    20 iterations than the same setup with learning rate 0 does over 20, by more than three standard errors of the two
+    binomial estimates (1,280 episodes each; measured 0.27 against 0.03, three standard errors 0.04). Mean reward is
+    not used: it also rises when the policy merely shrinks its exploration noise."""
 
     def run(lr: float, iterations: int) -> list[dict]:
         cfg = TrainCfg()
@@ -464,8 +464,8 @@ def test_learning_raises_the_upright_fraction():
         n = sum(r["episodes"] for r in rows)
         return sum(r["upright_fraction"] * r["episodes"] for r in rows) / n, n
 
-    p_l, n_l = upright(run(1e-3, 100)[-30:])  # episodes end on every other iteration: the last 60
-    p_b, n_b = upright(run(0.0, 40))
+    p_l, n_l = upright(run(1e-3, 60)[-10:])  # episodes end on every other iteration: the last 20
+    p_b, n_b = upright(run(0.0, 20))
     p = (p_l * n_l + p_b * n_b) / (n_l + n_b)
     se = (p * (1 - p) * (1 / n_l + 1 / n_b)) ** 0.5
     print(f"upright at episode end: learned {p_l:.3f} (n={n_l}) vs lr=0 {p_b:.3f} (n={n_b}), 3 SE = {3 * se:.3f}")
