@@ -160,7 +160,13 @@ def cmd_train(args) -> int:
     from .checkpoint import latest_checkpoint, load_checkpoint
     from .config import TrainCfg, apply_override, randomization_preset, train_cfg_from_dict
 
-    resume_path, done = None, 0
+    resume_path, done, init_path = None, 0, None
+    if args.init:
+        if args.resume:
+            raise ValueError("--init starts a new run from a policy's weights and --resume continues a run: give one")
+        from .policies import resolve_policy
+
+        init_path = resolve_policy(args.init)
     if args.resume:
         _check_new_run_flags(args)
         p = Path(args.resume)
@@ -230,8 +236,12 @@ def cmd_train(args) -> int:
         print(f"resumed from {resume_path} at iteration {runner.iteration}" + ("" if same_env else
               " (weights and optimizer only: the worlds or terrain differ from the checkpoint's, so its worlds start "
               "afresh from this run's seed)"))
-    elif cfg.init_at_random_ep_len:
-        env.randomize_episode_steps(seed=env_cfg.seed)
+    else:
+        if init_path is not None:
+            runner.init_weights(init_path)
+            print(f"weights from {init_path}; a new run from iteration 0 (its own optimizer, worlds and schedules)")
+        if cfg.init_at_random_ep_len:
+            env.randomize_episode_steps(seed=env_cfg.seed)
     if lead:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2, default=str))
@@ -345,6 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--log-dir", default="runs")
     t.add_argument("--run-name", default="")
     t.add_argument("--resume", default=None, help="a run folder or a model_*.pt to continue from")
+    t.add_argument("--init", default=None, metavar="POLICY",
+                   help="start a new run from a policy's network weights (fine-tuning): " + POLICY_HELP)
     t.add_argument("--no-progress", action="store_true")
     t.add_argument("--set", action="append", metavar="PATH=VALUE",
                    help="override any config field, e.g. --set env.reward_params.upright_epsilon=0.5 "

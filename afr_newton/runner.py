@@ -379,6 +379,17 @@ class OnPolicyRunner:
                 # the restored health counters are cumulative: log only what this run adds to them
                 self._health_seen = dict(self.env.check_health(raise_on_overflow=False))
 
+    def init_weights(self, path: str | Path) -> None:
+        """Start from another policy's network weights (a training or weights-only export checkpoint): the
+        optimizer, counters, env and noise stay this run's own."""
+        data = load_checkpoint(path, map_location=self.device)
+        _check_compatible(train_cfg_from_dict(data["config"]), self.cfg, path,
+                          fix="Pass the policy's --variant/--robot (and network settings).")
+        try:
+            self.ac.load_state_dict(data["model"])
+        except RuntimeError as exc:
+            raise CheckpointError(f"{path}: network weights do not fit this config ({exc})") from exc
+
     def _saved_snapshot(self, data: dict, path) -> dict | None:
         """This rank's env, noise and RNG state in a checkpoint; None where it holds none for this rank."""
         if "env_shards" in data:  # several ranks, written before their noise and RNG states were saved too
@@ -401,7 +412,8 @@ class OnPolicyRunner:
 NETWORK_FIELDS_FREE_ON_RESUME = ("init_std", "min_std")
 
 
-def _check_compatible(saved: TrainCfg, current: TrainCfg, path) -> None:
+def _check_compatible(saved: TrainCfg, current: TrainCfg, path,
+                      fix: str = "Pass the same --variant/--robot (and network settings), or start a new run.") -> None:
     problems = [f"network.{f.name} {getattr(saved.network, f.name)!r} (checkpoint) vs "
                 f"{getattr(current.network, f.name)!r}"
                 for f in dataclasses.fields(saved.network)
@@ -412,8 +424,7 @@ def _check_compatible(saved: TrainCfg, current: TrainCfg, path) -> None:
     if saved.env.history_length != current.env.history_length:
         problems.append("history length")
     if problems:
-        raise CheckpointError(f"{path} was trained with a different setup: {'; '.join(problems)}. "
-                              "Pass the same --variant/--robot (and network settings), or start a new run.")
+        raise CheckpointError(f"{path} was trained with a different setup: {'; '.join(problems)}. {fix}")
 
 
 # TerrainCfg fields a resumed run may change and still restore its saved worlds (they act on later episodes)

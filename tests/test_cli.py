@@ -105,6 +105,31 @@ def test_train_resume_evaluate(tmp_path, capsys, monkeypatch):
     assert f"viewer on http://127.0.0.1:{port}" in out and "showed 3 steps" in out and rec.stat().st_size > 1000
 
 
+def test_init_starts_a_new_run_from_a_policys_weights(tmp_path, capsys):
+    import torch
+
+    from afr_newton.checkpoint import load_checkpoint
+    from afr_newton.policies import resolve_policy
+
+    args = ["train", "--device", "cpu", "--terrain", "flat", "--num-envs", "2", "--steps-per-env", "2",
+            "--log-dir", str(tmp_path), "--no-progress", "--init", "go1_afr"]
+    assert main(args + ["--iterations", "0", "--run-name", "ft"]) == 0
+    assert "weights from" in capsys.readouterr().out
+    start, policy = load_checkpoint(tmp_path / "ft" / "model_0.pt"), load_checkpoint(resolve_policy("go1_afr"))
+    assert start["iteration"] == 0 and start["model"].keys() == policy["model"].keys()
+    assert all(torch.equal(start["model"][k], policy["model"][k]) for k in policy["model"])
+    # one iteration later the weights have moved: they train from there
+    assert main(args + ["--iterations", "1", "--run-name", "ft1"]) == 0
+    moved = load_checkpoint(tmp_path / "ft1" / "model_1.pt")["model"]
+    assert any(not torch.equal(moved[k], policy["model"][k]) for k in policy["model"])
+    capsys.readouterr()
+    # another variant's network, or --init with --resume: one-line errors that say what to do
+    assert main(args + ["--iterations", "0", "--run-name", "p", "--variant", "ppo"]) == 2
+    assert "network.variant 'afr' (checkpoint) vs 'ppo'" in capsys.readouterr().err
+    assert main(["train", "--init", "go1_afr", "--resume", str(tmp_path / "ft")]) == 2
+    assert "give one" in capsys.readouterr().err
+
+
 def test_bad_input_is_a_clear_error(tmp_path, capsys):
     assert main(["train", "--device", "cpu", "--robot", "rover", "--num-envs", "2", "--iterations", "1",
                  "--log-dir", str(tmp_path), "--no-progress"]) == 2
