@@ -12,6 +12,8 @@ checkpoint and stop.
         --seeds 0 1 --jobs 1 --device cuda --num-envs 4096 --terrain all --iterations 1500 --episodes 200
     python benchmarks/ab.py --out ab/flat --arm defaults --seeds 0 1 2 --jobs 2 --device cpu --num-envs 64 \\
         --terrain flat --iterations 1000 --episodes 64
+    python benchmarks/ab.py --out ab/ft --init go1_afr --arm defaults --arm uniform:env.terrain.curriculum=false \\
+        --seeds 0 1 --device cuda --num-envs 4096 --terrain all --iterations 300 --episodes 200
 
 It writes ``<out>/<arm>_s<seed>/`` (the run, with ``eval_<iterations>/evaluation.json``), ``<out>/logs/`` (each
 command's output) and, after every finished run, ``<out>/ab.md`` and ``<out>/ab.json`` (the table, the
@@ -80,6 +82,8 @@ def train_command(args, job: Job) -> list[str]:
     cmd = CLI + ["train", "--device", args.device, "--num-envs", str(args.num_envs), "--terrain", args.terrain,
                  "--iterations", str(job.iterations), "--seed", str(job.seed), "--variant", args.variant,
                  "--log-dir", str(job.run_dir.parent), "--run-name", job.run_dir.name, "--no-progress"]
+    if args.init:
+        cmd += ["--init", args.init]
     for s in job.sets:
         cmd += ["--set", s]
     return cmd
@@ -240,8 +244,10 @@ def write_summary(args, jobs: list[Job], out: Path, started: str, device_card: s
             "args": {k: v for k, v in vars(args).items() if k != "arm"}, "arms": {job.arm: job.sets for job in jobs},
             "runs": runs, "summary": summary}
     (out / "ab.json").write_text(json.dumps(data, indent=2, allow_nan=False))
-    lines = [f"A/B started {started} on {device_card}: {args.variant}, {args.num_envs} worlds, terrain {args.terrain}, "
-             f"{args.iterations} iterations, seeds {' '.join(map(str, args.seeds))}; `afr-newton evaluate "
+    start = f" from {args.init}'s weights" if args.init else ""
+    lines = [f"A/B started {started} on {device_card}: {args.variant}{start}, {args.num_envs} worlds, "
+             f"terrain {args.terrain}, {args.iterations} iterations, seeds {' '.join(map(str, args.seeds))}; "
+             "`afr-newton evaluate "
              f"<run>/model_{args.iterations}.pt --terrain {args.terrain} --episodes {args.episodes}`",
              "", f"`{data['command']}`", "", "success [%] (Wilson 95 % where pooled)", "",
              table(summary, PAPER_TABLE_III) if summary else "(no run has finished its evaluation yet)", "",
@@ -264,6 +270,8 @@ def main(argv=None) -> int:
     p.add_argument("--terrain", default="flat", help="as `afr-newton train --terrain`")
     p.add_argument("--variant", default="afr", choices=["afr", "afr_raw", "ppo"])
     p.add_argument("--iterations", type=int, default=1000)
+    p.add_argument("--init", default=None, metavar="POLICY",
+                   help="every run starts from this policy's weights (`afr-newton train --init`): a fine-tune A/B")
     p.add_argument("--episodes", type=int, default=64, help="evaluation episodes per terrain")
     p.add_argument("--status-every", type=float, default=60.0, help="seconds between progress lines")
     p.add_argument("--out", required=True, help="folder for the runs, the logs and ab.md / ab.json")

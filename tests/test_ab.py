@@ -26,11 +26,13 @@ def test_parse_arm():
 
 
 def test_train_command_resumes_a_run_with_checkpoints(tmp_path):
-    args = argparse.Namespace(device="cpu", num_envs=8, terrain="flat", variant="afr")
+    args = argparse.Namespace(device="cpu", num_envs=8, terrain="flat", variant="afr", init=None)
     job = ab.Job("dec", ["ppo.noise_correlation_decay=100"], 1, tmp_path / "dec_s1", 20)
     new = ab.train_command(args, job)
     assert new[new.index("--seed") + 1] == "1" and new[new.index("--set") + 1] == "ppo.noise_correlation_decay=100"
-    assert new[new.index("--run-name") + 1] == "dec_s1" and "--resume" not in new
+    assert new[new.index("--run-name") + 1] == "dec_s1" and "--resume" not in new and "--init" not in new
+    tuned = ab.train_command(argparse.Namespace(**{**vars(args), "init": "go1_afr"}), job)
+    assert tuned[tuned.index("--init") + 1] == "go1_afr"  # a fine-tune A/B: every new run from one policy
     job.run_dir.mkdir()
     (job.run_dir / "model_10.pt").write_bytes(b"")
     again = ab.train_command(args, job)
@@ -88,7 +90,7 @@ def test_a_run_that_stops_early_or_is_stopped_is_not_evaluated(tmp_path, monkeyp
     import threading
 
     monkeypatch.setattr(ab, "CLI", [sys.executable, "-c", "pass"])  # exits 0 and writes nothing
-    args = argparse.Namespace(device="cpu", num_envs=2, terrain="flat", variant="afr", episodes=1)
+    args = argparse.Namespace(device="cpu", num_envs=2, terrain="flat", variant="afr", episodes=1, init=None)
     job = ab.Job("a", [], 0, tmp_path / "a_s0", 20)
     job.run_dir.mkdir()
     (job.run_dir / "progress.csv").write_text("iteration,episodes\n6,1\n7,2\n")
