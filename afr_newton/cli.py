@@ -205,6 +205,10 @@ def cmd_train(args) -> int:
     # the arguments and the config first: a bad one is reported as itself, not as "the run exists"
     cfg.validate()
     _check_runnable(cfg, args.device)
+    if init_path is not None:  # before the env is built: a policy that does not fit fails at once
+        from .runner import check_init_compatible, config_from_checkpoint
+
+        check_init_compatible(config_from_checkpoint(init_path), cfg, init_path)
     lead = dist_info.rank == 0
     if resume_path is not None and done >= cfg.iterations:
         if lead:
@@ -239,7 +243,9 @@ def cmd_train(args) -> int:
     else:
         if init_path is not None:
             runner.init_weights(init_path)
-            print(f"weights from {init_path}; a new run from iteration 0 (its own optimizer, worlds and schedules)")
+            if lead:
+                print(f"weights from {init_path}; a new run from iteration 0 (its own optimizer, worlds and "
+                      "schedules)")
         if cfg.init_at_random_ep_len:
             env.randomize_episode_steps(seed=env_cfg.seed)
     if lead:

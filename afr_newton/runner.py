@@ -381,14 +381,18 @@ class OnPolicyRunner:
 
     def init_weights(self, path: str | Path) -> None:
         """Start from another policy's network weights (a training or weights-only export checkpoint): the
-        optimizer, counters, env and noise stay this run's own."""
+        optimizer, counters, env and noise stay this run's own. The weights include the policy's action std,
+        observation normalisers and mass-target scaling, so ``network.init_std`` does not apply."""
         data = load_checkpoint(path, map_location=self.device)
-        _check_compatible(train_cfg_from_dict(data["config"]), self.cfg, path,
-                          fix="Pass the policy's --variant/--robot (and network settings).")
+        check_init_compatible(train_cfg_from_dict(data["config"]), self.cfg, path)
         try:
             self.ac.load_state_dict(data["model"])
         except RuntimeError as exc:
             raise CheckpointError(f"{path}: network weights do not fit this config ({exc})") from exc
+        if self.world_size > 1:
+            from .distributed import broadcast_module
+
+            broadcast_module(self.ac)  # every rank from rank 0's copy, whatever file each rank found
 
     def _saved_snapshot(self, data: dict, path) -> dict | None:
         """This rank's env, noise and RNG state in a checkpoint; None where it holds none for this rank."""
@@ -425,6 +429,15 @@ def _check_compatible(saved: TrainCfg, current: TrainCfg, path,
         problems.append("history length")
     if problems:
         raise CheckpointError(f"{path} was trained with a different setup: {'; '.join(problems)}. {fix}")
+
+
+def check_init_compatible(policy: TrainCfg, current: TrainCfg, path) -> None:
+    """A run started from ``policy``'s weights (``train --init``) needs its network and its input scaling."""
+    _check_compatible(policy, current, path, fix="Pass the policy's --variant/--robot (and network settings).")
+    for name in ("empirical_normalization", "normalize_mass_targets"):
+        if getattr(policy.ppo, name) != getattr(current.ppo, name):
+            raise CheckpointError(f"{path} was trained with ppo.{name}={getattr(policy.ppo, name)}: pass --set "
+                                  f"ppo.{name}={getattr(policy.ppo, name)} to start from its weights")
 
 
 # TerrainCfg fields a resumed run may change and still restore its saved worlds (they act on later episodes)

@@ -39,6 +39,7 @@ from pathlib import Path
 
 from afr_newton.config import PAPER_TABLE_III
 from afr_newton.evaluate import wilson_interval
+from afr_newton.policies import resolve_policy
 
 CLI = [sys.executable, "-m", "afr_newton.cli"]
 
@@ -284,6 +285,11 @@ def main(argv=None) -> int:
         raise SystemExit(f"--arm names must differ, got {', '.join(names)}")
     if args.jobs < 1 or args.iterations < 1 or args.episodes < 1:
         raise SystemExit("--jobs, --iterations and --episodes must be >= 1")
+    if args.init:
+        try:
+            args.init = str(resolve_policy(args.init))  # before any run starts; every run reads this file
+        except ValueError as exc:
+            raise SystemExit(f"--init: {exc}") from None
     out = Path(args.out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     jobs = [Job(name, sets, seed, out / f"{name}_s{seed}", args.iterations) for name, sets in arms

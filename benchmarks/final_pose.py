@@ -9,10 +9,9 @@ succeeded are reset by the env, so the table covers the first episode only until
 give the mean joint offset q - q_stand per joint at the last step (policy order), the median base angular
 speed about the world axes and about the base's own roll / pitch / yaw axes, each leg's share of the last
 ``--window`` steps in contact (and the commonest sets of legs in contact), and how many worlds failed each
-part of the test there, and how many rest a hip, thigh or calf on the terrain. Where the worlds span several
-difficulty levels, a table per level gives the successes and, for the worlds still in their first episode
-at the last step, where their feet are: on the floor, on feature tops (stones, beams: the terrain's
-``feature_height``) or between the two (in a gap, against a side).
+part of the test there, and how many rest a hip, thigh or calf on the terrain. On single gaps, beams and
+stones, a table per level gives the successes and failures and where their feet are at the end: on the
+floor, on feature tops (the terrain's ``feature_height``) or between the two (in a gap, against a side).
 
 ``--sample`` draws the actions as training does (the policy's std times its exploration noise, correlated
 as ``PPOCfg.noise_correlation`` says) instead of the mean: how the policy fares under the noise that the
@@ -94,7 +93,7 @@ def main() -> None:
         feet = env.foot_contact.numpy()  # (n, 4), 1 where a foot touches
         if t >= window_start:
             window_feet.append(feet > 0)
-        last_foot_z[r] = env.foot_pos.numpy()[r][:, :, 2]  # a success's stance is its last step here
+        last_foot_z[r] = env.foot_pos.numpy()[r][:, :, 2]  # a success's: the step before the one it succeeded on
         if (t + 1) % args.every and t != last_step:
             return
         pose["h"] = info["stance_height"].cpu().numpy()[r] / spec.nominal_height
@@ -139,18 +138,23 @@ def main() -> None:
               "that fail the feet)")
         print("worlds failing each part of the test at the last step:",
               ", ".join(f"{k} {int(v.sum())} of {len(pose['h'])}" for k, v in fails.items()))
-        if np.unique(episodes.levels).size > 1:
-            foot_table(episodes, pose, last_foot_z, env.cfg.terrain.feature_height)
+        type_of = env.info["terrain_types"].cpu().numpy()
+        for k, name in enumerate(env.terrain.types):
+            if name in FEATURE_TERRAINS and np.unique(episodes.levels[type_of == k]).size > 1:
+                print(f"{name}:")
+                foot_table(episodes, pose, last_foot_z, env.cfg.terrain.feature_height, type_of == k)
 
 
+FEATURE_TERRAINS = ("single_gaps", "beams", "sparse_stones", "dense_stones")  # tops at feature_height, a floor
 FLOOR_Z = 0.10  # m: a foot centre below this is on the floor
 TOP_BAND = 0.08  # m: a foot centre above feature_height - this is on a feature top
 
 
-def foot_table(episodes, pose, foot_z, feature_height: float) -> None:
-    """Per level: successes and failures, where their feet are at the end (floor / feature tops / between,
-    shares of feet), and how many failures rest a leg link on the terrain."""
-    running_levels = episodes.levels[pose["running"]]
+def foot_table(episodes, pose, foot_z, feature_height: float, terrain: np.ndarray) -> None:
+    """Per level of one terrain (``terrain``: its worlds): successes and failures, where their feet are at the
+    end (floor / feature tops / between, shares of feet), and how many failures rest a leg link on the
+    terrain. Failures are the worlds still in their first episode at the last step."""
+    running_levels = np.where(terrain, episodes.levels, -1)[pose["running"]]
 
     def where(z):
         if not z.size:
@@ -163,8 +167,8 @@ def foot_table(episodes, pose, foot_z, feature_height: float) -> None:
     print("| level | worlds | successes | their feet floor / tops / between | failures | their feet | "
           "failures with a leg link on the terrain |")
     print("|---|---|---|---|---|---|---|")
-    for lv in np.unique(episodes.levels):
-        sel = episodes.levels == lv
+    for lv in np.unique(episodes.levels[terrain]):
+        sel = terrain & (episodes.levels == lv)
         ok = sel & episodes.success
         run = running_levels == lv
         print(f"| {lv} | {int(sel.sum())} | {int(ok.sum())} | {where(foot_z[ok])} | {int(run.sum())} | "

@@ -118,14 +118,19 @@ def test_init_starts_a_new_run_from_a_policys_weights(tmp_path, capsys):
     start, policy = load_checkpoint(tmp_path / "ft" / "model_0.pt"), load_checkpoint(resolve_policy("go1_afr"))
     assert start["iteration"] == 0 and start["model"].keys() == policy["model"].keys()
     assert all(torch.equal(start["model"][k], policy["model"][k]) for k in policy["model"])
-    # one iteration later the weights have moved: they train from there
+    # one PPO update later the actor has moved a little from the policy (not from a fresh random network)
     assert main(args + ["--iterations", "1", "--run-name", "ft1"]) == 0
     moved = load_checkpoint(tmp_path / "ft1" / "model_1.pt")["model"]
-    assert any(not torch.equal(moved[k], policy["model"][k]) for k in policy["model"])
+    actor = [k for k in policy["model"] if k.startswith("actor.")]
+    delta = max(float((moved[k] - policy["model"][k]).abs().max()) for k in actor)
+    assert 0.0 < delta < 0.05, delta
     capsys.readouterr()
-    # another variant's network, or --init with --resume: one-line errors that say what to do
+    # another variant's network or input scaling, or --init with --resume: one-line errors that say what to do
     assert main(args + ["--iterations", "0", "--run-name", "p", "--variant", "ppo"]) == 2
     assert "network.variant 'afr' (checkpoint) vs 'ppo'" in capsys.readouterr().err
+    assert main(args + ["--iterations", "0", "--run-name", "n", "--set", "ppo.empirical_normalization=false"]) == 2
+    assert "--set ppo.empirical_normalization=True" in capsys.readouterr().err
+    assert not (tmp_path / "p").exists() and not (tmp_path / "n").exists()
     assert main(["train", "--init", "go1_afr", "--resume", str(tmp_path / "ft")]) == 2
     assert "give one" in capsys.readouterr().err
 
