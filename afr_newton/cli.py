@@ -206,9 +206,10 @@ def cmd_train(args) -> int:
     cfg.validate()
     _check_runnable(cfg, args.device)
     if init_path is not None:  # before the env is built: a policy that does not fit fails at once
-        from .runner import check_init_compatible, config_from_checkpoint
+        from .runner import check_init_compatible
 
-        check_init_compatible(config_from_checkpoint(init_path), cfg, init_path)
+        init_data = load_checkpoint(init_path)
+        check_init_compatible(train_cfg_from_dict(init_data["config"]), cfg, init_path)
     lead = dist_info.rank == 0
     if resume_path is not None and done >= cfg.iterations:
         if lead:
@@ -242,7 +243,7 @@ def cmd_train(args) -> int:
               "afresh from this run's seed)"))
     else:
         if init_path is not None:
-            runner.init_weights(init_path)
+            runner.init_weights(init_data["model"], init_path)
             if lead:
                 print(f"weights from {init_path}; a new run from iteration 0 (its own optimizer, worlds and "
                       "schedules)")

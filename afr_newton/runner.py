@@ -379,16 +379,15 @@ class OnPolicyRunner:
                 # the restored health counters are cumulative: log only what this run adds to them
                 self._health_seen = dict(self.env.check_health(raise_on_overflow=False))
 
-    def init_weights(self, path: str | Path) -> None:
-        """Start from another policy's network weights (a training or weights-only export checkpoint): the
-        optimizer, counters, env and noise stay this run's own. The weights include the policy's action std,
-        observation normalisers and mass-target scaling, so ``network.init_std`` does not apply."""
-        data = load_checkpoint(path, map_location=self.device)
-        check_init_compatible(train_cfg_from_dict(data["config"]), self.cfg, path)
+    def init_weights(self, state: dict, source) -> None:
+        """Start from another policy's network weights (``state``: the ``model`` of a training or weights-only
+        export checkpoint at ``source``, checked with ``check_init_compatible``): the optimizer, counters, env and
+        noise stay this run's own. The weights include the policy's action std, observation normalisers and
+        mass-target scaling, so ``network.init_std`` does not apply."""
         try:
-            self.ac.load_state_dict(data["model"])
+            self.ac.load_state_dict(state)
         except RuntimeError as exc:
-            raise CheckpointError(f"{path}: network weights do not fit this config ({exc})") from exc
+            raise CheckpointError(f"{source}: network weights do not fit this config ({exc})") from exc
         if self.world_size > 1:
             from .distributed import broadcast_module
 
