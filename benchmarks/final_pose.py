@@ -154,7 +154,9 @@ def foot_table(episodes, pose, foot_z, feature_height: float, terrain: np.ndarra
     """Per level of one terrain (``terrain``: its worlds): successes and failures, where their feet are at the
     end (floor / feature tops / between, shares of feet), and how many failures rest a leg link on the
     terrain. Failures are the worlds still in their first episode at the last step."""
-    running_levels = np.where(terrain, episodes.levels, -1)[pose["running"]]
+    running = pose["running"]  # worlds still in their first episode at the last step: the failures
+    legs = np.zeros(len(running))
+    legs[running] = pose["legs"]
 
     def where(z):
         if not z.size:
@@ -169,10 +171,9 @@ def foot_table(episodes, pose, foot_z, feature_height: float, terrain: np.ndarra
     print("|---|---|---|---|---|---|---|")
     for lv in np.unique(episodes.levels[terrain]):
         sel = terrain & (episodes.levels == lv)
-        ok = sel & episodes.success
-        run = running_levels == lv
-        print(f"| {lv} | {int(sel.sum())} | {int(ok.sum())} | {where(foot_z[ok])} | {int(run.sum())} | "
-              f"{where(foot_z[pose['running']][run])} | {int(pose['legs'][run].sum())} |")
+        ok, failed = sel & episodes.success, sel & running
+        print(f"| {lv} | {int(sel.sum())} | {int(ok.sum())} | {where(foot_z[ok])} | {int(failed.sum())} | "
+              f"{where(foot_z[failed])} | {int(legs[failed].sum())} |")
 
 
 if __name__ == "__main__":
