@@ -140,9 +140,10 @@ def main() -> None:
               ", ".join(f"{k} {int(v.sum())} of {len(pose['h'])}" for k, v in fails.items()))
         type_of = env.info["terrain_types"].cpu().numpy()
         for k, name in enumerate(env.terrain.types):
-            if name in FEATURE_TERRAINS and np.unique(episodes.levels[type_of == k]).size > 1:
+            on_it = type_of == k
+            if name in FEATURE_TERRAINS and np.unique(episodes.levels[on_it]).size > 1:
                 print(f"{name}:")
-                foot_table(episodes, pose, last_foot_z, env.cfg.terrain.feature_height, type_of == k)
+                foot_table(episodes, pose, last_foot_z, env.cfg.terrain.feature_height, on_it)
 
 
 FEATURE_TERRAINS = ("single_gaps", "beams", "sparse_stones", "dense_stones")  # tops at feature_height, a floor
