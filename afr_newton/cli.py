@@ -282,7 +282,7 @@ def cmd_evaluate(args) -> int:
     result = evaluate_checkpoint(
         args.policy, terrains=_terrain_types(args.terrain), episodes=args.episodes, robot=args.robot,
         device="cuda:0" if device == "cuda" else device, seed=args.seed, randomization=args.randomization,
-        out_dir=args.out,
+        out_dir=args.out, overrides=args.set or (),
     )
     print(result.table())
     return 0
@@ -381,6 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--device", default=None)
     e.add_argument("--seed", type=int, default=1000)
     e.add_argument("--out", default=None, help="folder for the JSON table and plots")
+    e.add_argument("--set", action="append", metavar="PATH=VALUE",
+                   help="change the evaluation env, e.g. --set env.terrain.feature_height=0.2 (repeatable; "
+                        "recorded in evaluation.json as env_overrides)")
     e.set_defaults(func=cmd_evaluate)
 
     v = sub.add_parser("view", help="watch the policy recover in a viser web viewer")

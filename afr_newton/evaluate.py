@@ -6,7 +6,8 @@ evaluations: ``success_rule`` (every threshold of the rule, ``SuccessCfg``) and 
 ``success_rate`` with its Wilson 95 % interval, ``recovery_time_s`` (mean and std over successes),
 ``stance_height_fraction`` (median base height above the feet over the nominal standing height at the end
 of the successful episodes), ``upright_rate`` and ``levels`` (episodes and successes per difficulty
-level); missing values are null.
+level); missing values are null. ``env_overrides`` lists the ``--set`` changes made to the evaluation env
+(e.g. ``env.terrain.feature_height=0.2``), empty for the protocol as it stands.
 
 Every world runs exactly one episode from its own random supine start (the paper's start poses, the
 default ``ResetCfg``, whatever start poses the policy was trained from); difficulty levels are drawn
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .config import PAPER_TABLE_III, EnvCfg, ResetCfg, SuccessCfg, TerrainCfg, randomization_preset
+from .config import PAPER_TABLE_III, EnvCfg, ResetCfg, SuccessCfg, TerrainCfg, apply_override, randomization_preset
 from .export import load_policy
 from .plots import has_levels, level_chart, success_chart, torques_png
 
@@ -96,10 +97,12 @@ class EvalResult:
     torques: np.ndarray | None = None  # (T, 12) applied torques [N m] of one recovery
     success_rule: dict = field(default_factory=lambda: dataclasses.asdict(SuccessCfg()))
     randomization: str = "payload"
+    env_overrides: list[str] = field(default_factory=list)  # --set changes to the evaluation env
 
     def table(self) -> str:
         rule = self.success_rule
-        lines = [f"robot {self.robot}, policy {self.variant}, randomization {self.randomization}; success: "
+        changed = f"; env changed: {', '.join(self.env_overrides)}" if self.env_overrides else ""
+        lines = [f"robot {self.robot}, policy {self.variant}, randomization {self.randomization}{changed}; success: "
                  f"{rule['hold_steps']} steps level, four feet, trunk free, base >= {rule['min_height_fraction']} x "
                  f"standing height above the feet, |v| < {rule['max_lin_speed']} m/s, |omega| < "
                  f"{rule['max_ang_speed']} rad/s",
@@ -122,7 +125,8 @@ class EvalResult:
 
     def to_json(self) -> dict:
         return {"robot": self.robot, "variant": self.variant, "randomization": self.randomization,
-                "success_rule": self.success_rule, "rows": [r.to_json() for r in self.rows]}
+                "env_overrides": list(self.env_overrides), "success_rule": self.success_rule,
+                "rows": [r.to_json() for r in self.rows]}
 
 
 @dataclass
@@ -177,12 +181,19 @@ def run_episodes(env, policy_fn, *, torque_world: int | None = 0, max_steps: int
                     final_gz <= env.cfg.success.upright_gravity_z, np.asarray(torques), final_h, levels)
 
 
+# Evaluation env fields that have their own flag, so --set does not bypass it.
+_FLAG_OF = {"env.num_envs": "--episodes", "env.terrain.types": "--terrain", "env.robot": "--robot",
+            "env.seed": "--seed", "env.device": "--device", "env.randomization": "--randomization"}
+
+
 def evaluation_env_cfg(train_env: EnvCfg, *, terrains=("all",), episodes: int = 50, robot: str | None = None,
                        device: str = "cpu", seed: int = 1000, randomization: str = "payload",
-                       num_levels: int = 10) -> EnvCfg:
+                       num_levels: int = 10, overrides=()) -> EnvCfg:
     """The env of an evaluation: the policy's training env with ``episodes`` worlds per terrain, levels
     fixed over the whole range (no curriculum), the ``randomization`` preset, the evaluation seed and the
-    paper's supine starts (the default ``ResetCfg``, whatever the policy was trained from)."""
+    paper's supine starts (the default ``ResetCfg``, whatever the policy was trained from); then
+    ``overrides`` (``"env.PATH=VALUE"``, e.g. ``"env.terrain.feature_height=0.2"``) for a variant of it."""
+    from .config import TrainCfg
     from .terrain import resolve_types
 
     env_cfg = dataclasses.replace(train_env)
@@ -194,18 +205,28 @@ def evaluation_env_cfg(train_env: EnvCfg, *, terrains=("all",), episodes: int = 
     env_cfg.reset = ResetCfg()  # Table III: recovery from the paper's supine starts
     env_cfg.spawn_upright = False
     env_cfg.terrain = TerrainCfg(types=tuple(terrains), num_levels=num_levels, curriculum=False, seed=seed)
+    holder = TrainCfg(env=env_cfg)
+    for assignment in overrides:
+        path = assignment.split("=", 1)[0].strip()
+        if not path.startswith("env."):
+            raise ValueError(f"--set {path}: evaluate changes the evaluation env only; write env.PATH=VALUE")
+        flag = next((f for p, f in _FLAG_OF.items() if path == p or path.startswith(p + ".")), None)
+        if flag is not None:
+            raise ValueError(f"--set {path}: use evaluate's {flag} flag for this")
+        apply_override(holder, assignment)
     env_cfg.num_envs = episodes * len(resolve_types(env_cfg.terrain.types))
     return env_cfg
 
 
 def evaluate_checkpoint(checkpoint, *, terrains=("all",), episodes: int = 50, robot: str | None = None,
                         device: str = "cpu", seed: int = 1000, randomization: str = "payload",
-                        out_dir=None, num_levels: int = 10) -> EvalResult:
+                        out_dir=None, num_levels: int = 10, overrides=()) -> EvalResult:
     from .env import FallRecoveryEnv
 
     ac, cfg = load_policy(checkpoint, device=device)
     env_cfg = evaluation_env_cfg(cfg.env, terrains=terrains, episodes=episodes, robot=robot, device=device,
-                                 seed=seed, randomization=randomization, num_levels=num_levels)
+                                 seed=seed, randomization=randomization, num_levels=num_levels,
+                                 overrides=overrides)
     env = FallRecoveryEnv(env_cfg)
     ep = run_episodes(env, ac.act_inference)
     type_of = env.info["terrain_types"].cpu().numpy()
@@ -220,7 +241,7 @@ def evaluate_checkpoint(checkpoint, *, terrains=("all",), episodes: int = 50, ro
             name, int(sel.sum()), int(ok.sum()), [float(t) for t in ep.recovery_time[ok]], int(ep.upright[sel].sum()),
             [float(h) / nominal for h in ep.stance_height[ok]], [e for e, _ in per_level], [s for _, s in per_level]))
     result = EvalResult(env_cfg.robot, cfg.network.variant, rows, ep.torques,
-                        dataclasses.asdict(env_cfg.success), randomization)
+                        dataclasses.asdict(env_cfg.success), randomization, [o.strip() for o in overrides])
     if out_dir is not None:
         write_result(result, out_dir, dt=env.policy_dt)
     return result

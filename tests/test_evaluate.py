@@ -58,3 +58,24 @@ def test_a_transfer_evaluation_uses_the_other_robots_own_gains():
     same = evaluation_env_cfg(train, terrains=("flat",), episodes=2)
     other = evaluation_env_cfg(train, terrains=("flat",), episodes=2, robot="aliengo")
     assert (same.kp, same.kd) == (35.0, 0.5) and (other.robot, other.kp, other.kd) == ("aliengo", None, None)
+
+
+def test_an_evaluation_can_change_its_env_and_says_so():
+    from afr_newton.evaluate import EvalResult, TerrainResult
+    from afr_newton.terrain import TerrainGrid
+
+    train = TrainCfg().env
+    env_cfg = evaluation_env_cfg(train, terrains=("dense_stones",), episodes=4,
+                                 overrides=["env.terrain.feature_height=0.2"])
+    assert env_cfg.terrain.feature_height == 0.2 and train.terrain.feature_height == 0.45
+    assert env_cfg.num_envs == 4 and not env_cfg.terrain.curriculum  # the protocol is kept
+    stones = TerrainGrid.build(env_cfg.terrain).features
+    assert {row[0]["stone_height"] for row in stones} == {0.2}
+    for bad, match in [("env.num_envs=8", "--episodes"), ("env.terrain.types=flat", "--terrain"),
+                       ("ppo.learning_rate=1e-3", "evaluation env only"), ("env.terrain.depth=1", "no field")]:
+        with pytest.raises(ValueError, match=match):
+            evaluation_env_cfg(train, terrains=("flat",), overrides=[bad])
+    result = EvalResult("go1", "afr", [TerrainResult("flat", 2, 1)], env_overrides=["env.terrain.feature_height=0.2"])
+    assert result.to_json()["env_overrides"] == ["env.terrain.feature_height=0.2"]
+    assert "env changed: env.terrain.feature_height=0.2" in result.table()
+    assert EvalResult("go1", "afr", [TerrainResult("flat", 2, 1)]).to_json()["env_overrides"] == []
