@@ -355,10 +355,6 @@ class EnvCfg:
     kp: float | None = None
     kd: float | None = None
     history_length: int = 5  # H = 5 (Estimator Encoder section)
-    # The actor's o_t also holds the height map h_t (187 points, as the critic reads it), which the actor reads
-    # through its own height-map encoder: an actor that sees the terrain. Not in the paper, whose actor is blind
-    # (its Conclusion names exteroception as future work).
-    actor_height_map: bool = False
     rewards: RewardWeights = field(default_factory=RewardWeights)
     reward_params: RewardParams = field(default_factory=RewardParams)
     # Training randomization (ours: the "payload" preset, Table III's condition). Under Table II's link masses (on
@@ -399,8 +395,6 @@ class EnvCfg:
                              f"got {self.action_reference!r}")
         if self.history_length < 1:
             raise ValueError("EnvCfg.history_length must be >= 1")
-        if not isinstance(self.actor_height_map, bool):
-            raise ValueError(f"EnvCfg.actor_height_map must be true or false, got {self.actor_height_map!r}")
         if self.action_scale <= 0.0:
             raise ValueError("EnvCfg.action_scale must be > 0")
         if not 0.0 <= self.reset.standing_fraction <= 1.0:
