@@ -18,6 +18,7 @@ among them: upright minus successes is rolled over but not standing still.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -27,7 +28,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .config import PAPER_TABLE_III, EnvCfg, ResetCfg, SuccessCfg, TerrainCfg, apply_override, randomization_preset
+from .config import (
+    PAPER_TABLE_III,
+    EnvCfg,
+    ResetCfg,
+    SuccessCfg,
+    TerrainCfg,
+    TrainCfg,
+    apply_override,
+    randomization_preset,
+)
 from .export import load_policy
 from .plots import has_levels, level_chart, success_chart, torques_png
 
@@ -193,10 +203,9 @@ def evaluation_env_cfg(train_env: EnvCfg, *, terrains=("all",), episodes: int = 
     fixed over the whole range (no curriculum), the ``randomization`` preset, the evaluation seed and the
     paper's supine starts (the default ``ResetCfg``, whatever the policy was trained from); then
     ``overrides`` (``"env.PATH=VALUE"``, e.g. ``"env.terrain.feature_height=0.2"``) for a variant of it."""
-    from .config import TrainCfg
     from .terrain import resolve_types
 
-    env_cfg = dataclasses.replace(train_env)
+    env_cfg = copy.deepcopy(train_env)  # overrides of nested sections must not reach the policy's config
     if robot is not None and robot != env_cfg.robot:
         env_cfg.robot, env_cfg.kp, env_cfg.kd = robot, None, None  # zero-shot: the other robot's own gains
     env_cfg.device = device

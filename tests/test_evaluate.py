@@ -69,6 +69,8 @@ def test_an_evaluation_can_change_its_env_and_says_so():
                                  overrides=["env.terrain.feature_height=0.2"])
     assert env_cfg.terrain.feature_height == 0.2 and train.terrain.feature_height == 0.45
     assert env_cfg.num_envs == 4 and not env_cfg.terrain.curriculum  # the protocol is kept
+    nested = evaluation_env_cfg(train, terrains=("flat",), overrides=["env.success.hold_steps=50"])
+    assert nested.success.hold_steps == 50 and train.success.hold_steps == 100  # the policy's config is left alone
     stones = TerrainGrid.build(env_cfg.terrain).features
     assert {row[0]["stone_height"] for row in stones} == {0.2}
     for bad, match in [("env.num_envs=8", "--episodes"), ("env.terrain.types=flat", "--terrain"),
