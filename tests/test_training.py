@@ -470,3 +470,46 @@ def test_learning_raises_the_upright_fraction():
     se = (p * (1 - p) * (1 / n_l + 1 / n_b)) ** 0.5
     print(f"upright at episode end: learned {p_l:.3f} (n={n_l}) vs lr=0 {p_b:.3f} (n={n_b}), 3 SE = {3 * se:.3f}")
     assert p_l - p_b > 3 * se, f"upright at episode end: learned {p_l:.3f} vs lr=0 {p_b:.3f} (3 SE = {3 * se:.3f})"
+
+
+def test_an_actor_that_sees_the_height_map_trains_mirrors_and_exports(tmp_path):
+    """``env.actor_height_map``: o_t gains the critic's 187 heights, the mirror loss maps them, and the export
+    takes the wider history and answers as the trained network does."""
+    from afr_newton.export import export_policy, load_policy
+
+    cfg = small_train_cfg(num_envs=8)
+    cfg.env = dataclasses.replace(cfg.env, actor_height_map=True, terrain=dataclasses.replace(
+        cfg.env.terrain, types=("stairs",), num_levels=2, curriculum=False))
+    cfg.ppo.symmetry_loss_coef = 1.0
+    cfg.ppo.actor_height_map_start = 1
+    env = FallRecoveryEnv(cfg.env)
+    obs, critic = env.reset()
+    assert env.num_obs == 229 and obs.shape == (8, 229) and critic.shape == (8, 229 + 36 + 187)
+    torch.testing.assert_close(obs[:, 42:], critic[:, -187:], rtol=0, atol=0)  # the critic's own heights
+    assert float(obs[:, 42:].std()) > 0.05  # stairs: the heights differ from point to point
+    runner = OnPolicyRunner(env, cfg, log_dir=tmp_path)
+    map_weights = runner.ac.actor.trunk[0].weight[:, -cfg.network.height_feature_dim:]
+    rows = runner.learn(1)  # iteration 0, before actor_height_map_start: the map stays out of the actor
+    assert float(runner.ac.actor_height_gate) == 0.0 and not map_weights.any()
+    rows = runner.learn(1)
+    assert float(runner.ac.actor_height_gate) == 1.0 and map_weights.abs().sum() > 0
+    assert np.isfinite(rows[0]["mean_reward"]) and np.isfinite(rows[0]["symmetry"])
+    ckpt = runner.save(tmp_path / "model_2.pt")
+    export_policy(ckpt, tmp_path / "export", onnx=False)
+    ac, _ = load_policy(ckpt)
+    x = env.get_observations()[1].clone()
+    ts_actions, _ = torch.jit.load(str(tmp_path / "export" / "policy.pt"))(x)
+    torch.testing.assert_close(ts_actions, ac.act_inference(x).detach(), rtol=1e-5, atol=1e-5)
+    spec = json.loads((tmp_path / "export" / "policy.json").read_text())
+    assert spec["observation"]["size"] == sum(part["size"] for part in spec["observation"]["layout"]) == 229
+    assert spec["observation"]["layout"][-1]["name"] == "height_map"
+
+
+def test_a_policy_with_the_other_height_map_setting_is_refused():
+    from afr_newton.runner import check_init_compatible
+
+    blind, seeing = small_train_cfg(), small_train_cfg()
+    seeing.env = dataclasses.replace(seeing.env, actor_height_map=True)
+    check_init_compatible(blind, small_train_cfg(), "p.pt")
+    with pytest.raises(CheckpointError, match="actor_height_map"):
+        check_init_compatible(blind, seeing, "p.pt")
