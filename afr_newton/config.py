@@ -355,10 +355,6 @@ class EnvCfg:
     kp: float | None = None
     kd: float | None = None
     history_length: int = 5  # H = 5 (Estimator Encoder section)
-    # The actor's o_t also holds the height map h_t (187 points, as the critic reads it), which the actor reads
-    # through its own height-map encoder: an actor that sees the terrain. Not in the paper, whose actor is blind
-    # (its Conclusion names exteroception as future work).
-    actor_height_map: bool = False
     rewards: RewardWeights = field(default_factory=RewardWeights)
     reward_params: RewardParams = field(default_factory=RewardParams)
     # Training randomization (ours: the "payload" preset, Table III's condition). Under Table II's link masses (on
@@ -399,8 +395,6 @@ class EnvCfg:
                              f"got {self.action_reference!r}")
         if self.history_length < 1:
             raise ValueError("EnvCfg.history_length must be >= 1")
-        if not isinstance(self.actor_height_map, bool):
-            raise ValueError(f"EnvCfg.actor_height_map must be true or false, got {self.actor_height_map!r}")
         if self.action_scale <= 0.0:
             raise ValueError("EnvCfg.action_scale must be > 0")
         if not 0.0 <= self.reset.standing_fraction <= 1.0:
@@ -537,15 +531,8 @@ class PPOCfg:
     # update peaks at 2.4-3.3 x desired_kl (benchmarks/kl_by_minibatch.py). With 1e-6 three CPU seeds stood up
     # from 95-98 % of supine starts against 83-97 % (benchmarks/RESULTS.md, "Standing up, part 15").
     min_learning_rate: float = 1.0e-6
-    # With ``EnvCfg.actor_height_map``: the iteration from which the actor reads its height-map features (ours).
-    # Before it they are multiplied by zero, and the actor's weights on them start at zero, so the policy
-    # first learns the blind stand-up and then adds the map to it, unchanged at the switch.
-    actor_height_map_start: int = 0
 
     def validate(self) -> None:
-        if not (isinstance(self.actor_height_map_start, int) and self.actor_height_map_start >= 0):
-            raise ValueError(f"PPOCfg.actor_height_map_start must be an integer >= 0 (an iteration), "
-                             f"got {self.actor_height_map_start!r}")
         if self.matmul_precision not in MATMUL_PRECISIONS:
             raise ValueError(f"PPOCfg.matmul_precision must be one of {', '.join(MATMUL_PRECISIONS)}, "
                              f"got {self.matmul_precision!r}")

@@ -20,8 +20,7 @@ Spec (the paper's Method and Experiments sections; issue 2's readings):
   the pose ``EnvCfg.action_reference`` names (q_init or q_stand);
   tau = strength * (k_p (q* - q) - k_d qd) clipped at the effort limits, every physics substep.
 - Observation o_t (42) = [omega_b * 0.25 (3), g_b (3), (q - q_init) (12), qd * 0.05 (12), a_{t-1} (12)]
-  (scales in ``ObsScales``), omega and g in the base frame, a_{t-1} the raw policy output; with
-  ``EnvCfg.actor_height_map`` the height map h (below) follows (229).
+  (scales in ``ObsScales``), omega and g in the base frame, a_{t-1} the raw policy output.
 - History (N, H * 42): the last H = 5 observations, oldest first; at a reset all H frames are the new
   episode's first observation.
 - Critic state (N, 265) = [o_t (42), eta (36), h (187)]:
@@ -68,7 +67,7 @@ from .kernels import (
     state,
     terminations,
 )
-from .kernels.observations import ETA_DIM, HEIGHT_DIM, OBS_DIM, actor_obs_dim
+from .kernels.observations import CRITIC_DIM, ETA_DIM, HEIGHT_DIM, OBS_DIM
 from .robots import RobotSpec, get_robot
 from .scene import PARKED_HALF, PARKED_Z, Scene, build_scene
 from .terrain import TerrainGrid
@@ -119,18 +118,11 @@ def _record_episode_kernel(
 class FallRecoveryEnv:
     """Vectorized fall-recovery task. See the module docstring for the full specification."""
 
+    num_obs = OBS_DIM
     num_eta = ETA_DIM
     num_height = HEIGHT_DIM
+    num_critic_obs = CRITIC_DIM
     num_actions = 12
-
-    @property
-    def num_obs(self) -> int:
-        """Size of o_t (42, or 229 with ``EnvCfg.actor_height_map``)."""
-        return actor_obs_dim(self.cfg.actor_height_map)
-
-    @property
-    def num_critic_obs(self) -> int:
-        return self.num_obs + ETA_DIM + HEIGHT_DIM
 
     def __init__(self, cfg: EnvCfg, *, terrain: TerrainGrid | None = None, robot: RobotSpec | None = None):
         cfg.validate()
@@ -233,11 +225,11 @@ class FallRecoveryEnv:
         self.counters = z(contacts.NUM_COUNTERS, dtype=wp.int32)  # health counters, slots kernels/contacts.COUNTER_*
         self.nonfinite_actions = z(n, dtype=int)
         # observations
-        self.obs = z(n, self.num_obs)
-        self.history = z(n, cfg.history_length, self.num_obs)
+        self.obs = z(n, OBS_DIM)
+        self.history = z(n, cfg.history_length, OBS_DIM)
         self.heights = z(n, HEIGHT_DIM)
-        self.critic = z(n, self.num_critic_obs)
-        self.terminal_critic = z(n, self.num_critic_obs)
+        self.critic = z(n, CRITIC_DIM)
+        self.terminal_critic = z(n, CRITIC_DIM)
         self.terminal_gravity = z(n, dtype=wp.vec3)  # g_b and base height at the end of the step, before resets
         self.terminal_base_height = z(n)
         self.terminal_stance_height = z(n)
@@ -431,9 +423,6 @@ class FallRecoveryEnv:
             self.mesh_id, self.has_mesh, self.base_pos, self.base_yaw, self.height_points, RAY_HEIGHT,
             s.height_map_clip, s.height_map, mask, use_mask, self.heights,
         ])
-        if self.cfg.actor_height_map:
-            self._launch(observations.append_heights_kernel, (n, HEIGHT_DIM), [
-                self.heights, OBS_DIM, mask, use_mask, self.obs])
         self._launch(observations.critic_state_kernel, n, [
             self.obs, self.masses, self.gain_factors, self.com_offset, self.friction, self.foot_contact,
             self.foot_force, self.heights, mask, use_mask, self.critic,
@@ -526,7 +515,7 @@ class FallRecoveryEnv:
         observation and critic state, the history (filled for them, rolled for the others), qd_prev."""
         self._gather()
         self._observe(mask, 1)
-        self._launch(observations.history_kernel, (self.num_envs, self.num_obs), [self.obs, mask, self.history])
+        self._launch(observations.history_kernel, (self.num_envs, OBS_DIM), [self.obs, mask, self.history])
         wp.copy(self.qd_prev, self.qd)
         self._refresh_collision_zones()
 

@@ -1,10 +1,9 @@
 """Export a trained policy for deployment: TorchScript, ONNX, and a JSON deployment spec.
 
 The exported network is the deterministic policy: observation normalisation (baked in) -> estimator
-E_phi (afr, afr_raw) -> actor mean. Input ``obs_history`` (B, H * 42; H * 229 where o_t holds the height
-map), output ``actions`` (B, 12) and, for variants with an estimator, ``masses`` (B, 4) [kg]. ``policy.json``
-says everything needed to run it in another simulator: joints, poses, gains, limits, timing, and the
-observation layout.
+E_phi (afr, afr_raw) -> actor mean. Input ``obs_history`` (B, H * 42), output ``actions`` (B, 12) and, for
+variants with an estimator, ``masses`` (B, 4) [kg]. ``policy.json`` says everything needed to run it in
+another simulator: joints, poses, gains, limits, timing, and the observation layout.
 """
 
 from __future__ import annotations
@@ -18,8 +17,7 @@ from torch import nn
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import train_cfg_from_dict
-from .kernels.height_map import HEIGHT_POINTS_X, HEIGHT_POINTS_Y, HEIGHT_SPACING
-from .kernels.observations import HEIGHT_DIM, actor_obs_dim
+from .kernels.observations import OBS_DIM
 from .networks import ActorCritic
 from .policies import EXPORT_CHECKPOINT, resolve_policy
 from .robots import RobotSpec, get_robot
@@ -27,7 +25,7 @@ from .runner import mass_bounds
 
 
 class DeployablePolicy(nn.Module):
-    """obs_history (B, H * o_t) -> (actions (B, 12), masses (B, 4) [kg] or zeros for ``ppo``)."""
+    """obs_history (B, H*42) -> (actions (B, 12), masses (B, 4) [kg] or zeros for ``ppo``)."""
 
     def __init__(self, ac: ActorCritic):
         super().__init__()
@@ -35,11 +33,17 @@ class DeployablePolicy(nn.Module):
 
     def forward(self, obs_history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         ac = self.ac
-        mean, _, m_hat = ac.actor_forward(obs_history)
-        if m_hat is not None:
-            return mean, ac.denormalize_masses(m_hat)
-        return mean, torch.zeros(obs_history.shape[0], ac.num_masses, dtype=obs_history.dtype,
+        history = ac.normalize_history(obs_history)
+        obs_t = history[:, -ac.num_obs:]
+        if ac.estimator is not None:
+            m_hat, z_hat = ac.estimator(history)
+            mean, _ = ac.actor(torch.cat((obs_t, m_hat, z_hat), dim=-1))
+            masses = ac.denormalize_masses(m_hat)
+        else:
+            mean, _ = ac.actor(obs_t)
+            masses = torch.zeros(obs_history.shape[0], ac.num_masses, dtype=obs_history.dtype,
                                  device=obs_history.device)
+        return mean, masses
 
 
 def load_policy(checkpoint, device="cpu") -> tuple[ActorCritic, object]:
@@ -49,8 +53,7 @@ def load_policy(checkpoint, device="cpu") -> tuple[ActorCritic, object]:
     cfg = train_cfg_from_dict(data["config"])
     spec = get_robot(cfg.env.robot)
     low, high = mass_bounds(cfg, spec.nominal_masses)
-    ac = ActorCritic(cfg.network, num_obs=actor_obs_dim(cfg.env.actor_height_map), history=cfg.env.history_length,
-                     mass_low=low, mass_high=high, actor_height=HEIGHT_DIM if cfg.env.actor_height_map else 0,
+    ac = ActorCritic(cfg.network, num_obs=OBS_DIM, history=cfg.env.history_length, mass_low=low, mass_high=high,
                      normalize_mass_targets=cfg.ppo.normalize_mass_targets,
                      empirical_normalization=cfg.ppo.empirical_normalization)
     ac.load_state_dict(data["model"])
@@ -61,13 +64,6 @@ def deployment_spec(cfg, spec: RobotSpec) -> dict:
     env = cfg.env
     s = env.obs_scales
     n = len(spec.joint_names)
-    size = actor_obs_dim(env.actor_height_map)
-    heights = [{"name": "height_map", "size": HEIGHT_DIM, "unit": "m", "scale": s.height_map,
-                "points": (f"{HEIGHT_POINTS_X} x {HEIGHT_POINTS_Y} grid at {HEIGHT_SPACING} m in the yaw frame "
-                           "around the base, x (heading) major, index = ix * 11 + iy, x and y from negative to "
-                           "positive"),
-                "value": (f"terrain height under each point minus the base height, clipped to "
-                          f"+-{s.height_map_clip} m, times scale")}] if env.actor_height_map else []
     return {
         "format": "afr-newton-policy/1",
         "robot": spec.name,
@@ -89,7 +85,7 @@ def deployment_spec(cfg, spec: RobotSpec) -> dict:
         },
         "timing": {"control_dt": env.policy_dt, "sim_dt": env.sim_dt, "decimation": env.decimation},
         "observation": {
-            "size": size,
+            "size": OBS_DIM,
             "layout": [
                 {"name": "base_angular_velocity", "size": 3, "frame": "base", "unit": "rad/s", "scale": s.ang_vel},
                 {"name": "projected_gravity", "size": 3, "frame": "base", "unit": "unit vector of (0, 0, -1) world",
@@ -97,13 +93,13 @@ def deployment_spec(cfg, spec: RobotSpec) -> dict:
                 {"name": "joint_position_minus_q_init", "size": n, "unit": "rad", "scale": s.dof_pos},
                 {"name": "joint_velocity", "size": n, "unit": "rad/s", "scale": s.dof_vel},
                 {"name": "last_action", "size": n, "unit": "raw policy output a_{t-1}", "scale": s.action},
-            ] + heights,
+            ],
             "normalisation": "baked into the exported network; feed the scaled observation above",
         },
         "history": {
             "length": env.history_length,
-            "input": f"obs_history (B, {env.history_length} * {size}), frames concatenated",
-            "frame_order": f"oldest first; the last {size} entries are the current observation o_t",
+            "input": f"obs_history (B, {env.history_length} * {OBS_DIM}), frames concatenated",
+            "frame_order": "oldest first; the last 42 entries are the current observation o_t",
             "at_reset": "all frames are the first observation of the episode (last_action = 0)",
         },
         "outputs": {"actions": "(B, 12) raw actions a_t",
@@ -121,7 +117,7 @@ def export_policy(checkpoint, out_dir, *, onnx: bool = True) -> list[Path]:
     ac, cfg = load_policy(checkpoint)
     spec = get_robot(cfg.env.robot, kp=cfg.env.kp, kd=cfg.env.kd)
     policy = DeployablePolicy(ac).eval()
-    example = torch.zeros(1, cfg.env.history_length * actor_obs_dim(cfg.env.actor_height_map))
+    example = torch.zeros(1, cfg.env.history_length * OBS_DIM)
     paths = []
     with torch.no_grad():
         scripted = torch.jit.trace(policy, example, check_trace=False)

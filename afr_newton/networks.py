@@ -14,11 +14,6 @@ Paper, "Adaptive Fall Recovery Controller" section: four sub-networks,
 - ``afr_raw``: the critic reads the raw 187-point height map instead of H_xi(h);
 - ``ppo``: actor and critic read the single current frame o_t only (no estimator, no eta, no height map).
 
-Where each frame of the history ends with the height map (``actor_height`` entries, ``EnvCfg.actor_height_map``;
-not in the paper, whose actor is blind), the actor reads the current frame's map through its own
-``HeightMapEncoder`` beside the proprioceptive part; the estimator and the critic's o_t take the
-proprioceptive part only.
-
 Layouts (the environment contract):
 
 - ``obs_history`` (N, H * num_obs), frames oldest -> newest, so ``obs_history[:, -num_obs:]`` is o_t;
@@ -253,19 +248,16 @@ class ActorCritic(nn.Module):
                  mass_low: Sequence[float] | torch.Tensor | None = None,
                  mass_high: Sequence[float] | torch.Tensor | None = None, *,
                  num_masses: int = 4, normalize_mass_targets: bool = True,
-                 empirical_normalization: bool = True, actor_height: int = 0) -> None:
+                 empirical_normalization: bool = True) -> None:
         """``mass_low``/``mass_high`` ((num_masses,), kg): the range each true mass is drawn from (base
         including payload, hip, thigh, calf). With ``normalize_mass_targets`` the estimator regresses
         2 (m - low) / (high - low) - 1 in [-1, 1]; a degenerate range (low == high) uses a 1 kg scale.
         Left out, masses are regressed in kg. ``normalize_mass_targets`` and ``empirical_normalization`` are
-        the ``PPOCfg`` fields of those names. ``actor_height``: the last entries of each o_t frame that are the
-        height map (0: a blind actor)."""
+        the ``PPOCfg`` fields of those names."""
         super().__init__()
         cfg.validate()
         if num_masses > num_eta:
             raise ValueError(f"num_masses ({num_masses}) cannot exceed num_eta ({num_eta})")
-        if not 0 <= actor_height < num_obs:
-            raise ValueError(f"actor_height ({actor_height}) must be in [0, num_obs = {num_obs})")
         self.variant = cfg.variant
         self.num_obs = num_obs
         self.history = history
@@ -273,8 +265,6 @@ class ActorCritic(nn.Module):
         self.num_height = num_height
         self.num_actions = num_actions
         self.num_masses = num_masses
-        self.actor_height = actor_height
-        self.num_proprio = num_obs - actor_height  # the proprioceptive part of each o_t frame
         self.critic_dim = num_obs + num_eta + num_height
         self.normalize_mass_targets = normalize_mass_targets
         self.empirical_normalization = empirical_normalization
@@ -288,33 +278,21 @@ class ActorCritic(nn.Module):
 
         self.estimator: EstimatorEncoder | None = None
         self.height_encoder: HeightMapEncoder | None = None
-        self.actor_height_encoder: HeightMapEncoder | None = None
-        p = self.num_proprio
         if self.variant in ("afr", "afr_raw"):
-            self.estimator = EstimatorEncoder(history * p, cfg.estimator_hidden, num_masses,
+            self.estimator = EstimatorEncoder(history * num_obs, cfg.estimator_hidden, num_masses,
                                               cfg.latent_dim, cfg.activation)
-            actor_in = p + num_masses + cfg.latent_dim
+            actor_in = num_obs + num_masses + cfg.latent_dim
             if self.variant == "afr":
                 self.height_encoder = HeightMapEncoder(num_height, cfg.height_encoder_hidden,
                                                        cfg.height_feature_dim, cfg.activation)
-                critic_in = p + num_eta + cfg.height_feature_dim
+                critic_in = num_obs + num_eta + cfg.height_feature_dim
             else:
-                critic_in = p + num_eta + num_height
+                critic_in = self.critic_dim
         else:  # ppo: single frame for both
-            actor_in = p
-            critic_in = p
-        if actor_height:
-            self.actor_height_encoder = HeightMapEncoder(actor_height, cfg.height_encoder_hidden,
-                                                         cfg.height_feature_dim, cfg.activation)
-            actor_in += cfg.height_feature_dim
+            actor_in = num_obs
+            critic_in = num_obs
         self.actor = GaussianActor(actor_in, cfg.actor_hidden, num_actions, cfg.activation,
                                    std_mode=cfg.std_mode, init_std=cfg.init_std, min_std=cfg.min_std)
-        if actor_height:
-            # The map's features enter the actor through zero weights and a gate (0: off, 1: on) that the
-            # runner opens at ``PPOCfg.actor_height_map_start``: the policy is unchanged when the map comes in.
-            with torch.no_grad():
-                self.actor.trunk[0].weight[:, -cfg.height_feature_dim:].zero_()
-            self.register_buffer("actor_height_gate", torch.ones(()))
         self.critic = Critic(critic_in, cfg.critic_hidden, cfg.activation)
 
     @staticmethod
@@ -379,34 +357,16 @@ class ActorCritic(nn.Module):
     def policy_and_estimate(self, obs_history: torch.Tensor) -> tuple[Normal, torch.Tensor | None]:
         """The action distribution and, for variants with an estimator, m_hat in target space from the
         same forward pass (its gradient flows from both the actor loss and loss_reg into E_phi)."""
-        mean, std, m_hat = self.actor_forward(obs_history)
-        return Normal(mean, std, validate_args=False), m_hat  # no validation: it would sync with the host
-
-    def actor_forward(self, obs_history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """(mean, std, m_hat in target space or None) of the raw (N, H * num_obs) history."""
         history = self.normalize_history(obs_history)
-        obs_t = history[:, -self.num_obs:][:, : self.num_proprio]
-        parts = [obs_t]
-        m_hat = None
+        obs_t = history[:, -self.num_obs:]
         if self.estimator is not None:
-            m_hat, z_hat = self.estimator(self._proprio_history(history))
-            parts += [m_hat, z_hat]
-        if self.actor_height_encoder is not None:
-            parts.append(self.actor_height_encoder(history[:, -self.actor_height:]) * self.actor_height_gate)
-        mean, std = self.actor(torch.cat(parts, dim=-1) if len(parts) > 1 else obs_t)
-        return mean, std, m_hat
-
-    def set_actor_height_gate(self, on: bool) -> None:
-        """Open (True) or close the gate on the actor's height-map features; a no-op for a blind actor."""
-        if self.actor_height_encoder is not None:
-            self.actor_height_gate.fill_(1.0 if on else 0.0)
-
-    def _proprio_history(self, history: torch.Tensor) -> torch.Tensor:
-        """The (N, H * num_proprio) proprioceptive part of every frame of a (normalised) history."""
-        if not self.actor_height:
-            return history
-        n = history.shape[0]
-        return history.reshape(n, self.history, self.num_obs)[..., : self.num_proprio].reshape(n, -1)
+            m_hat, z_hat = self.estimator(history)
+            actor_input = torch.cat((obs_t, m_hat, z_hat), dim=-1)
+        else:
+            m_hat = None
+            actor_input = obs_t
+        mean, std = self.actor(actor_input)
+        return Normal(mean, std, validate_args=False), m_hat  # no validation: it would sync with the host
 
     def distribution(self, obs_history: torch.Tensor) -> Normal:
         """pi(. | o^a_t), a Normal with batch shape (N, A)."""
@@ -441,11 +401,11 @@ class ActorCritic(nn.Module):
     def evaluate(self, critic_state: torch.Tensor) -> torch.Tensor:
         """V(s) (N,) from the (N, critic_dim) critic state [o_t, eta, h]."""
         state = self.normalize_critic_state(critic_state)
-        obs_t = state[:, : self.num_proprio]
+        obs_t = state[:, : self.num_obs]
         if self.variant == "ppo":
             critic_input = obs_t
         elif self.variant == "afr_raw":
-            critic_input = torch.cat((obs_t, state[:, self.num_obs:]), dim=-1) if self.actor_height else state
+            critic_input = state
         else:
             eta = state[:, self.num_obs: self.num_obs + self.num_eta]
             height = state[:, self.num_obs + self.num_eta:]
@@ -470,5 +430,5 @@ class ActorCritic(nn.Module):
         """m_hat in kg (N, num_masses), or None for variants without an estimator."""
         if self.estimator is None:
             return None
-        m_hat, _ = self.estimator(self._proprio_history(self.normalize_history(obs_history)))
+        m_hat, _ = self.estimator(self.normalize_history(obs_history))
         return self.denormalize_masses(m_hat)

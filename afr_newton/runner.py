@@ -51,7 +51,6 @@ def build_actor_critic(cfg: TrainCfg, env, device) -> ActorCritic:
         num_height=env.num_height, num_actions=env.num_actions, mass_low=low, mass_high=high,
         normalize_mass_targets=cfg.ppo.normalize_mass_targets,
         empirical_normalization=cfg.ppo.empirical_normalization,
-        actor_height=env.num_height if cfg.env.actor_height_map else 0,
     ).to(device)
 
 
@@ -124,8 +123,7 @@ class OnPolicyRunner:
         self.ac = build_actor_critic(cfg, env, self.device)
         self.alg = PPO(self.ac, cfg.ppo, self.device, reduce_gradients=reduce_gradients,
                        reduce_scalar=reduce_scalar, generator=self.generator,
-                       mirror=Mirror.for_robot(env.spec, self.device, height_map=cfg.env.actor_height_map)
-                       if cfg.ppo.symmetry_loss_coef > 0 else None)
+                       mirror=Mirror.for_robot(env.spec, self.device) if cfg.ppo.symmetry_loss_coef > 0 else None)
         self.storage = RolloutStorage(env.num_envs, cfg.ppo.num_steps_per_env, env.num_obs * env.history_length,
                                       env.num_critic_obs, env.num_actions, self.device)
         self.stats = EpisodeStats(len(env.terrain.types), self.device, env.reward_term_names)
@@ -242,7 +240,6 @@ class OnPolicyRunner:
             if ppo.noise_correlation > 0.0 and ppo.noise_correlation_decay > 0:
                 self.noise.set_beta(noise_correlation_at(self.iteration, ppo.noise_correlation,
                                                          ppo.noise_correlation_decay))
-            self.ac.set_actor_height_gate(self.iteration >= ppo.actor_height_map_start)
             self.stats.clear()
             self.rollout()
             # read the device counters once per rollout, before learning from it: an overflow raises here
@@ -429,8 +426,6 @@ def _check_compatible(saved: TrainCfg, current: TrainCfg, path,
         problems.append(f"robot {saved.env.robot} vs {current.env.robot}")
     if saved.env.history_length != current.env.history_length:
         problems.append("history length")
-    if saved.env.actor_height_map != current.env.actor_height_map:
-        problems.append(f"env.actor_height_map {saved.env.actor_height_map} vs {current.env.actor_height_map}")
     if problems:
         raise CheckpointError(f"{path} was trained with a different setup: {'; '.join(problems)}. {fix}")
 

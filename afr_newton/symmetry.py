@@ -12,9 +12,7 @@ What the reflection y -> -y does to o_t (``kernels/observations.py``), in the po
 - base angular velocity, a pseudo-vector: (w_x, w_y, w_z) -> (-w_x, w_y, -w_z);
 - projected gravity, a vector: (g_x, g_y, g_z) -> (g_x, -g_y, g_z);
 - per joint (q - q_init, qd, a_{t-1}): right and left legs swap (FR <-> FL, RR <-> RL); the hip
-  (abduction about x) angle changes sign, thigh and calf angles (about y) keep theirs;
-- the height map, where o_t holds it (``EnvCfg.actor_height_map``): each yaw-frame row's points swap
-  y <-> -y, heights unchanged.
+  (abduction about x) angle changes sign, thigh and calf angles (about y) keep theirs.
 
 Each map is a permutation plus a sign per entry, ``mirrored = x[..., perm] * sign``, and is its own
 inverse. It is exact only where q_init is mirror-symmetric (checked when a map is built).
@@ -26,7 +24,6 @@ from dataclasses import dataclass
 
 import torch
 
-from afr_newton.kernels.height_map import HEIGHT_POINTS_X, HEIGHT_POINTS_Y
 from afr_newton.robots import RobotSpec
 
 #: Legs in policy order swap as (0 1)(2 3): front-right <-> front-left, rear-right <-> rear-left.
@@ -48,26 +45,14 @@ def joint_mirror(num_joints: int = 12) -> tuple[list[int], list[float]]:
     return perm, sign
 
 
-def height_map_mirror() -> list[int]:
-    """Permutation of the 187 height-map points (x-major, index ix * 11 + iy) under y -> -y."""
-    ny = HEIGHT_POINTS_Y
-    return [ix * ny + (ny - 1 - iy) for ix in range(HEIGHT_POINTS_X) for iy in range(ny)]
-
-
-def observation_mirror(num_joints: int = 12, height_map: bool = False) -> tuple[list[int], list[float]]:
-    """(perm, sign) of o_t = [omega (3), g (3), q - q_init, qd, a_{t-1}] (42 for 12 joints), followed by
-    the height map's 187 points with ``height_map``."""
+def observation_mirror(num_joints: int = 12) -> tuple[list[int], list[float]]:
+    """(perm, sign) of o_t = [omega (3), g (3), q - q_init, qd, a_{t-1}] (42 for 12 joints)."""
     jp, js = joint_mirror(num_joints)
     perm, sign = [0, 1, 2, 3, 4, 5], list(ANG_VEL_SIGN) + list(GRAVITY_SIGN)
     for block in range(3):
         o = 6 + block * num_joints
         perm += [o + p for p in jp]
         sign += js
-    if height_map:
-        o = len(perm)
-        hp = height_map_mirror()
-        perm += [o + p for p in hp]
-        sign += [1.0] * len(hp)
     return perm, sign
 
 
@@ -91,11 +76,10 @@ class Mirror:
     num_obs: int
 
     @classmethod
-    def for_robot(cls, spec: RobotSpec, device: torch.device | str = "cpu", *, height_map: bool = False) -> Mirror:
-        """The maps for o_t with or without the height map (``EnvCfg.actor_height_map``)."""
+    def for_robot(cls, spec: RobotSpec, device: torch.device | str = "cpu") -> Mirror:
         n = len(spec.joint_names)
         check_symmetric_pose(spec, spec.q_init, "q_init")  # o_t holds q - q_init: exact only then
-        op, osg = observation_mirror(n, height_map)
+        op, osg = observation_mirror(n)
         ap, asg = joint_mirror(n)
 
         def t(x, dtype):
@@ -116,4 +100,4 @@ class Mirror:
 
 
 __all__ = ["ANG_VEL_SIGN", "GRAVITY_SIGN", "JOINT_SIGN", "LEG_MIRROR", "Mirror", "check_symmetric_pose",
-           "height_map_mirror", "joint_mirror", "observation_mirror"]
+           "joint_mirror", "observation_mirror"]

@@ -296,45 +296,6 @@ def test_ppo_actor_reads_only_the_newest_frame():
         assert not torch.allclose(afr.act_inference(obs_history), afr.act_inference(older))
 
 
-@pytest.mark.parametrize("variant", ["afr", "afr_raw", "ppo"])
-def test_an_actor_with_a_height_map_reads_only_the_current_map_through_its_encoder(variant):
-    """Frames of [proprioception (42), map (187)]: the current map reaches the actor through its own encoder,
-    older frames' maps reach nothing, the estimator and the critic's o_t take proprioception only."""
-    torch.manual_seed(0)
-    cfg = NetworkCfg(variant=variant, **SMALL)
-    m = 187
-    ac = ActorCritic(cfg, NUM_OBS + m, HISTORY, NUM_ETA, NUM_HEIGHT, NUM_ACTIONS, MASS_LOW, MASS_HIGH, actor_height=m)
-    assert ac.actor_height_encoder is not None and ac.num_proprio == NUM_OBS
-    if ac.has_estimator:
-        assert ac.estimator.net[0].in_features == HISTORY * NUM_OBS
-    gen = torch.Generator().manual_seed(1)
-    hist = torch.randn(8, HISTORY, NUM_OBS + m, generator=gen)
-    critic = torch.randn(8, NUM_OBS + m + NUM_ETA + NUM_HEIGHT, generator=gen)
-    old_maps, new_map, proprio = hist.clone(), hist.clone(), hist.clone()
-    old_maps[:, :-1, NUM_OBS:] += 1.0
-    new_map[:, -1, NUM_OBS:] += 1.0
-    proprio[:, -1, :NUM_OBS] += 1.0
-    flat = {k: x.reshape(8, -1) for k, x in (("base", hist), ("old", old_maps), ("new", new_map), ("p", proprio))}
-    with torch.no_grad():
-        # the map's features enter through zero weights: a new actor is the blind one, whatever the map
-        assert torch.equal(ac.act_inference(flat["base"]), ac.act_inference(flat["new"]))
-        first = ac.actor.trunk[0].weight
-        first[:, -cfg.height_feature_dim:] = 0.1 * torch.randn(first.shape[0], cfg.height_feature_dim, generator=gen)
-        ac.set_actor_height_gate(False)  # closed, as before PPOCfg.actor_height_map_start
-        assert torch.equal(ac.act_inference(flat["base"]), ac.act_inference(flat["new"]))
-        ac.set_actor_height_gate(True)
-        act = {k: ac.act_inference(x) for k, x in flat.items()}
-        assert torch.equal(act["base"], act["old"])
-        assert not torch.allclose(act["base"], act["new"]) and not torch.allclose(act["base"], act["p"])
-        if ac.has_estimator:
-            assert torch.equal(ac.estimate_masses(flat["base"]), ac.estimate_masses(flat["new"]))
-        shifted = critic.clone()
-        shifted[:, NUM_OBS:NUM_OBS + m] += 1.0  # o_t's map in the critic state: the critic reads h instead
-        assert torch.equal(ac.evaluate(critic), ac.evaluate(shifted))
-    with pytest.raises(ValueError, match="actor_height"):
-        ActorCritic(cfg, NUM_OBS, HISTORY, NUM_ETA, NUM_HEIGHT, NUM_ACTIONS, actor_height=NUM_OBS)
-
-
 # ---------------------------------------------------------------------------------------------------
 # Std modes and an end-to-end update
 # ---------------------------------------------------------------------------------------------------

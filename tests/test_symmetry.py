@@ -152,19 +152,3 @@ def test_the_mirror_loss_needs_the_maps():
         PPO(make_ac("afr"), dataclasses.replace(PPOCfg(), symmetry_loss_coef=1.0))
     with pytest.raises(ValueError, match="symmetry_loss_coef must be >= 0"):
         PPOCfg(symmetry_loss_coef=-1.0).validate()
-
-
-def test_the_height_map_mirror_sends_each_point_to_its_reflection():
-    """o_t's height map (``env.actor_height_map``) under y -> -y: point i takes the height of the point at
-    (x, -y), and the joint part of the map is the one without heights."""
-    from afr_newton.kernels.height_map import height_map_points
-    from afr_newton.symmetry import height_map_mirror
-
-    pts = height_map_points()
-    perm = height_map_mirror()
-    np.testing.assert_allclose(pts[perm], pts * np.array([1.0, -1.0]), atol=1e-6)
-    assert perm != list(range(len(pts)))
-    with_h, sign_h = observation_mirror(12, height_map=True)
-    without, sign = observation_mirror(12)
-    assert with_h[:42] == without and sign_h[:42] == sign and sorted(with_h[42:]) == list(range(42, 229))
-    assert all(s == 1.0 for s in sign_h[42:])

@@ -1,9 +1,8 @@
 """Observation o_t, its history, and the critic state.
 
 o_t (42) = [omega_b (3) * ang_vel, g_b (3) * gravity, (q - q_init) (12) * dof_pos, qd (12) * dof_vel,
-a_{t-1} (12) * action], omega and g in the base frame (Problem Formulation section); with
-``EnvCfg.actor_height_map`` the height map h_t (187) follows (229 in all).
-Critic state (265, or 452) = [o_t, eta (36), height map (187)], eta = [m (4), K_PD (12), CoM offset (3),
+a_{t-1} (12) * action], omega and g in the base frame (Problem Formulation section).
+Critic state (265) = [o_t (42), eta (36), height map (187)], eta = [m (4), K_PD (12), CoM offset (3),
 mu (1), foot contacts (4), foot forces (12)].
 """
 
@@ -13,11 +12,6 @@ OBS_DIM = 42
 ETA_DIM = 36
 HEIGHT_DIM = 187
 CRITIC_DIM = OBS_DIM + ETA_DIM + HEIGHT_DIM
-
-
-def actor_obs_dim(height_map: bool) -> int:
-    """Size of o_t: 42, or 229 with the height map appended (``EnvCfg.actor_height_map``)."""
-    return OBS_DIM + (HEIGHT_DIM if height_map else 0)
 
 
 @wp.struct
@@ -69,22 +63,6 @@ def observation_kernel(
         obs[w, 6 + j] = (q[w, j] - q_init[j]) * scales.dof_pos
         obs[w, 6 + n + j] = qd[w, j] * scales.dof_vel
         obs[w, 6 + 2 * n + j] = actions[w, j] * scales.action
-
-
-@wp.kernel
-def append_heights_kernel(
-    heights: wp.array2d[float],
-    offset: int,
-    mask: wp.array[int],
-    use_mask: int,
-    # outputs
-    obs: wp.array2d[float],
-):
-    """Copy the height map into o_t from entry ``offset`` (OBS_DIM) on: the actor that sees the terrain."""
-    w, k = wp.tid()
-    if use_mask != 0 and mask[w] == 0:
-        return
-    obs[w, offset + k] = heights[w, k]
 
 
 @wp.kernel
