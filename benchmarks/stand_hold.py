@@ -59,7 +59,7 @@ def main() -> None:
         apply_override(cfg, s)
     env = FallRecoveryEnv(cfg.env)
     env.reset()
-    hold = env.actions_for_pose(env.spec.q_stand)
+    q_init, q_stand = np.asarray(env.spec.q_init), np.asarray(env.spec.q_stand)
     fold, ramp = args.from_crouch if args.from_crouch is not None else (0, 0)
     settle_end = fold + ramp + 25
     if args.from_crouch is not None and (
@@ -79,7 +79,9 @@ def main() -> None:
     running = np.ones(n, dtype=bool)  # statistics of the first episode only (a success resets the world)
     succeeded = np.zeros(n, dtype=bool)
     for t in range(args.steps):
-        _, _, reward, done, info = env.step(hold * float(np.clip((t - fold + 1) / max(ramp, 1), 0.0, 1.0)))
+        frac = float(np.clip((t - fold + 1) / max(ramp, 1), 0.0, 1.0))
+        # the PD target from q_init towards q_stand; recomputed each step for the "current" action reference
+        _, _, reward, done, info = env.step(env.actions_for_pose(q_init + frac * (q_stand - q_init)))
         done, success = done.cpu().numpy(), info["successes"].cpu().numpy()
         for k, (a, b) in phases.items():
             if a <= t < b and not any_success:
