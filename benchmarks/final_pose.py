@@ -9,7 +9,8 @@ succeeded are reset by the env, so the table covers the first episode only until
 give the mean joint offset q - q_stand per joint at the last step (policy order), the median base angular
 speed about the world axes and about the base's own roll / pitch / yaw axes, each leg's share of the last
 ``--window`` steps in contact (and the commonest sets of legs in contact), and how many worlds failed each
-part of the test there, and how many rest a hip, thigh or calf on the terrain. On single gaps, beams and
+part of the test there, how many rest a hip, thigh or calf on the terrain, and how far the unloaded feet of
+the worlds standing tall hang above the terrain straight below them. On single gaps, beams and
 stones, a table per level gives the successes and failures and where their feet are at the end: on the
 floor, on feature tops (the terrain's ``feature_height``) or between the two (in a gap, against a side).
 
@@ -101,6 +102,8 @@ def main() -> None:
         pose["feet"] = feet.sum(axis=1)[r]
         pose["trunk"] = env.trunk_contact.numpy()[r]
         pose["legs"] = env.leg_contact.numpy()[r]
+        pose["foot_xyz"] = env.foot_pos.numpy()[r]  # (worlds, 4, 3) foot sphere centres, world frame
+        pose["foot_on"] = feet[r] > 0
         pose["v"] = np.linalg.norm(env.base_lin_vel.numpy()[r], axis=1)
         pose["w_xyz"] = env.base_ang_vel.numpy()[r]  # world frame
         pose["w"] = np.linalg.norm(pose["w_xyz"], axis=1)
@@ -138,6 +141,15 @@ def main() -> None:
               "that fail the feet)")
         print("worlds failing each part of the test at the last step:",
               ", ".join(f"{k} {int(v.sum())} of {len(pose['h'])}" for k, v in fails.items()))
+        tall = (pose["h"] >= sc.min_height_fraction)[:, None]
+        off = ~pose["foot_on"] & tall  # unloaded feet of tall stances: how far would each have to reach?
+        if off.any():
+            xyz = pose["foot_xyz"].reshape(-1, 3)
+            gap = (xyz[:, 2] - env.scene.foot_radius - env.terrain.surface_height(xyz[:, :2])).reshape(off.shape)
+            print(f"unloaded feet of the worlds standing tall at the last step: {int(off.sum())}; their gap to the "
+                  f"terrain below [m], percentiles 10 / 50 / 90: {pct(gap[off])} (loaded feet: median "
+                  f"{np.median(gap[pose['foot_on'] & tall]):.3f}); within 3 cm: {(gap[off] < 0.03).mean():.2f}, "
+                  f"over 10 cm: {(gap[off] > 0.10).mean():.2f}")
         type_of = env.info["terrain_types"].cpu().numpy()
         for k, name in enumerate(env.terrain.types):
             on_it = type_of == k
