@@ -757,8 +757,8 @@ class FallRecoveryEnv:
         return out
 
     def actions_for_pose(self, joint_pos) -> torch.Tensor:
-        """The raw action whose PD target is ``joint_pos`` (12, policy order) in every world; with the "current"
-        reference it holds for the next step only (call it again each step)."""
+        """The raw action whose PD target is ``joint_pos`` ((12,) for every world or (num_envs, 12), policy order);
+        with the "current" reference it holds for the next step only (call it again each step)."""
         ref = self.action_offset.numpy()
         if self.cfg.action_reference == "current":
             q = self.state_0.joint_q.numpy().reshape(self.num_envs, self.scene.coord_stride)

@@ -50,11 +50,12 @@ def main() -> None:
     env.set_penalty_scale(args.penalty_scale)
     env.set_pose(list(range(n)), base_pos=[[0.0, 0.0, 0.12]] * n, base_quat=[[0.0, 0.0, 0.0, 1.0]] * n,
                  joint_pos=[BELLY] * n)
+    targets = np.array([BELLY] * n + [env.spec.q_stand] * n, dtype=np.float32)  # (2n, 12): belly, then stand
     g = torch.Generator().manual_seed(0)
     terms, total, steps = np.zeros((2, len(REWARD_TERMS))), np.zeros(2), 0
     for t in range(200):
-        # the pose's action, recomputed each step (the "current" reference adds it to the measured q)
-        hold = torch.cat([env.actions_for_pose(BELLY)[:n], env.actions_for_pose(env.spec.q_stand)[n:]])
+        # the poses' action, recomputed each step (the "current" reference adds it to the measured q)
+        hold = env.actions_for_pose(targets)
         _, _, r, _, info = env.step(hold + args.noise * torch.randn(hold.shape, generator=g))
         if t >= 50:
             rt, rr = info["reward_terms"].numpy(), r.numpy()
