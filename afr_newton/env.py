@@ -16,11 +16,13 @@ Spec (the paper's Method and Experiments sections; issue 2's readings):
   reward is 0 and ``info["nonfinite"]`` flags the step (the runner bootstraps it from the last good state,
   leaves it out of the episode statistics, and the curriculum keeps its level). Done worlds reset inside
   ``step``.
-- Action a_t (12, policy joint order of the RobotSpec): q* = q_ref + s a_t, s = ``action_scale``, q_ref
-  the pose ``EnvCfg.action_reference`` names (q_init or q_stand);
+- Action a_t (12, policy joint order of the RobotSpec): q* = q_ref + s sign a_t, s = ``action_scale``, q_ref
+  the pose ``EnvCfg.action_reference`` names (q_init or q_stand), sign ``RobotSpec.joint_sign`` (+1 but for
+  mirrored legs);
   tau = strength * (k_p (q* - q) - k_d qd) clipped at the effort limits, every physics substep.
 - Observation o_t (42) = [omega_b * 0.25 (3), g_b (3), (q - q_init) (12), qd * 0.05 (12), a_{t-1} (12)]
-  (scales in ``ObsScales``), omega and g in the base frame, a_{t-1} the raw policy output.
+  (scales in ``ObsScales``), omega and g in the base frame, joint angles and speeds times ``joint_sign``, a_{t-1}
+  the raw policy output.
 - History (N, H * 42): the last H = 5 observations, oldest first; at a reset all H frames are the new
   episode's first observation.
 - Critic state (N, 265) = [o_t (42), eta (36), h (187)]:
@@ -174,6 +176,7 @@ class FallRecoveryEnv:
         arr = lambda v: wp.array(np.asarray(v, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
         self.q_init = arr(spec.q_init)
         self.q_stand = arr(spec.q_stand)
+        self.joint_sign = arr(spec.joint_sign)
         # q* = q_ref + s a: a fixed pose (q_stand, q_init), or the joint angles at each policy step ("current")
         self.action_offset = self.q_init if cfg.action_reference == "q_init" else self.q_stand
         self.kp = arr(spec.kp)
@@ -308,7 +311,7 @@ class FallRecoveryEnv:
             state.RobotConsts, q_init=self.q_init, q_stand=self.q_stand,
             q_lower=self.q_lower, q_upper=self.q_upper,
             soft_lower=self.soft_lower, soft_upper=self.soft_upper, qd_max=self.qd_max, kp=self.kp, kd=self.kd,
-            effort_limit=self.effort_limit, nominal_height=spec.nominal_height)
+            effort_limit=self.effort_limit, joint_sign=self.joint_sign, nominal_height=spec.nominal_height)
         self.joint_map = state.make_struct(
             state.JointMap, policy_to_coord=self.policy_to_coord, policy_to_dof=self.policy_to_dof,
             coord_stride=sc.coord_stride, dof_stride=sc.dof_stride)
@@ -416,7 +419,8 @@ class FallRecoveryEnv:
         s = self.cfg.obs_scales
         n = self.num_envs
         self._launch(observations.observation_kernel, n, [
-            self.base_quat, self.base_ang_vel, self.q, self.qd, self.actions, self.q_init, self.obs_scales,
+            self.base_quat, self.base_ang_vel, self.q, self.qd, self.actions, self.q_init, self.joint_sign,
+            self.obs_scales,
             mask, use_mask, self.obs, self.gravity_b,
         ])
         self._launch(height_map.height_map_kernel, (n, HEIGHT_DIM), [
@@ -763,7 +767,8 @@ class FallRecoveryEnv:
         if self.cfg.action_reference == "current":
             q = self.state_0.joint_q.numpy().reshape(self.num_envs, self.scene.coord_stride)
             ref = q[:, self.scene.policy_to_coord]
-        a = (np.asarray(joint_pos, dtype=np.float32) - ref) / self.cfg.action_scale
+        a = np.asarray(self.spec.joint_sign, dtype=np.float32) * (np.asarray(joint_pos, dtype=np.float32) - ref)
+        a = a / self.cfg.action_scale
         a = np.ascontiguousarray(np.broadcast_to(a, (self.num_envs, self.num_actions)), dtype=np.float32)
         return torch.as_tensor(a, device=self.torch_device)
 

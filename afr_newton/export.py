@@ -72,10 +72,12 @@ def deployment_spec(cfg, spec: RobotSpec) -> dict:
         "joint_order": "policy order: legs " + ", ".join(spec.leg_names) + " x (hip, thigh, calf)",
         "q_init": list(spec.q_init),
         "q_stand": list(spec.q_stand),
+        # the policy's sense of each joint: joint angles and speeds are fed times it, actions applied times it
+        "joint_sign": list(spec.joint_sign),
         "action": {
-            "target": ("q_target = q + action_scale * action, q the joint angles measured at the policy step"
-                       if env.action_reference == "current" else
-                       f"q_target = {env.action_reference} + action_scale * action"),
+            "target": ("q_target = q + action_scale * joint_sign * action, q the joint angles measured at the policy "
+                       "step" if env.action_reference == "current" else
+                       f"q_target = {env.action_reference} + action_scale * joint_sign * action"),
             "reference": env.action_reference,
             "action_scale": env.action_scale,
             "pd": "tau = kp * (q_target - q) - kd * qd, clipped to +-effort_limit, at every sim step",
@@ -90,8 +92,9 @@ def deployment_spec(cfg, spec: RobotSpec) -> dict:
                 {"name": "base_angular_velocity", "size": 3, "frame": "base", "unit": "rad/s", "scale": s.ang_vel},
                 {"name": "projected_gravity", "size": 3, "frame": "base", "unit": "unit vector of (0, 0, -1) world",
                  "scale": s.gravity},
-                {"name": "joint_position_minus_q_init", "size": n, "unit": "rad", "scale": s.dof_pos},
-                {"name": "joint_velocity", "size": n, "unit": "rad/s", "scale": s.dof_vel},
+                {"name": "joint_position_minus_q_init", "size": n, "unit": "rad, times joint_sign",
+                 "scale": s.dof_pos},
+                {"name": "joint_velocity", "size": n, "unit": "rad/s, times joint_sign", "scale": s.dof_vel},
                 {"name": "last_action", "size": n, "unit": "raw policy output a_{t-1}", "scale": s.action},
             ],
             "normalisation": "baked into the exported network; feed the scaled observation above",

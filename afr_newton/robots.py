@@ -53,6 +53,9 @@ class RobotSpec:
             touching z = 0 (``stance``: FK of the model, trunk pitched as needed, no roll).
         nominal_masses: (trunk, one hip, one thigh, one calf) link masses of the model [kg].
         total_mass: sum of all link masses of the model [kg].
+        joint_sign: +1 or -1 per joint, the policy's sense of each joint against the robot's: o_t's joint
+            angles and speeds and the action are multiplied by it, so that a leg whose knee bends the other
+            way (ANYmal B's hind legs) reads and moves as a Go1 leg does (zero-shot transfer).
     """
 
     name: str
@@ -74,6 +77,7 @@ class RobotSpec:
     nominal_height: float
     nominal_masses: tuple[float, float, float, float]
     total_mass: float
+    joint_sign: tuple[float, ...] = (1.0,) * 12
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -90,6 +94,8 @@ class _Control:
     kd: float
     armature: tuple[float, float, float]  # hip, thigh, calf [kg m^2]
     nominal_height: float  # [m], checked against stance() by the tests
+    # per leg: hip, thigh, calf sign of the policy's frame (RobotSpec.joint_sign); None: all +1
+    joint_sign: dict[str, tuple[float, float, float]] | None = None
 
 
 def _per_leg(front: tuple[float, float, float], rear: tuple[float, float, float], *, legs: tuple[str, ...],
@@ -149,6 +155,9 @@ _CONTROL: dict[str, _Control] = {
         kp=80.0, kd=2.0,
         armature=(0.0, 0.0, 0.0),  # no published figure
         nominal_height=0.4968,
+        # Hind legs bend the other way (knee forward): HFE and KFE mirrored, so their q_init and q_stand
+        # read as the front legs' in the policy's frame.
+        joint_sign=_per_leg((1.0, 1.0, 1.0), (1.0, -1.0, -1.0), legs=("RF", "LF", "RH", "LH")),
     ),
     "spot": _Control(
         policy_legs=("fr", "fl", "hr", "hl"),
@@ -203,6 +212,7 @@ def _build(name: str) -> RobotSpec:
         nominal_height=ctl.nominal_height,
         nominal_masses=(desc.trunk.mass, legs[0].hip.mass, legs[0].thigh.mass, legs[0].calf.mass),
         total_mass=round(desc.total_mass, 6),
+        joint_sign=per_joint(ctl.joint_sign) if ctl.joint_sign else (1.0,) * len(joints),
     )
 
 

@@ -44,6 +44,7 @@ def main() -> None:
     p.add_argument("--terrain", nargs="+", default=["flat"])
     p.add_argument("--episodes", type=int, default=32, help="worlds per terrain")
     p.add_argument("--randomization", default="payload", choices=["table2", "payload", "none"])
+    p.add_argument("--robot", default=None, help="zero-shot transfer: run the policy on another robot")
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--every", type=int, default=50, help="print every this many steps")
@@ -55,7 +56,8 @@ def main() -> None:
                          f"and {args.window}")
     ac, cfg = load_policy(args.checkpoint, device=args.device)
     env = FallRecoveryEnv(evaluation_env_cfg(cfg.env, terrains=tuple(args.terrain), episodes=args.episodes,
-                                             device=args.device, seed=args.seed, randomization=args.randomization))
+                                             robot=args.robot, device=args.device, seed=args.seed,
+                                             randomization=args.randomization))
     sc, spec = env.cfg.success, env.spec
     q_stand, q_init = np.asarray(spec.q_stand), np.asarray(spec.q_init)
     n = env.num_envs

@@ -230,6 +230,7 @@ def test_observation_kernel_matches_numpy():
     qd = RNG.normal(size=(n, 12)).astype(np.float32)
     a = RNG.normal(size=(n, 12)).astype(np.float32)
     q0 = RNG.normal(size=12).astype(np.float32)
+    sign = np.tile([1.0, -1.0, -1.0], 4).astype(np.float32)  # a mirrored leg's thigh and calf
     obs = wp.zeros((n, 42), dtype=float, device=DEV)
     grav = wp.zeros(n, dtype=wp.vec3, device=DEV)
     mask = wp.zeros(n, dtype=int, device=DEV)
@@ -238,12 +239,13 @@ def test_observation_kernel_matches_numpy():
     wp.launch(
         observations.observation_kernel,
         dim=n,
-        inputs=[wpa(quat, wp.quat), wpa(ang, wp.vec3), wpa(q), wpa(qd), wpa(a), wpa(q0), scales, mask, 0, obs, grav],
+        inputs=[wpa(quat, wp.quat), wpa(ang, wp.vec3), wpa(q), wpa(qd), wpa(a), wpa(q0), wpa(sign), scales, mask, 0,
+                obs, grav],
         device=DEV,
     )
     omega = quat_rotate_inv_np(quat, ang)
     g = quat_rotate_inv_np(quat, np.tile([0.0, 0.0, -1.0], (n, 1)))
-    ref = np.concatenate([0.25 * omega, g, q - q0, 0.05 * qd, a], axis=1)
+    ref = np.concatenate([0.25 * omega, g, sign * (q - q0), 0.05 * sign * qd, a], axis=1)
     np.testing.assert_allclose(obs.numpy(), ref, atol=1e-5)
     np.testing.assert_allclose(grav.numpy(), g, atol=1e-5)
 
@@ -286,7 +288,8 @@ def test_pd_control_matches_numpy_and_clips():
     tq = wp.zeros((n, nj), dtype=float, device=DEV)
     joints = struct_of(state.JointMap, policy_to_coord=p2c, policy_to_dof=p2d, coord_stride=cs, dof_stride=ds)
     q_init = RNG.normal(size=nj).astype(np.float32)  # not the action's offset here
-    robot = robot_consts(q_init=q_init, kp=kp, kd=kd, effort_limit=eff)
+    sign = np.tile(np.array([1.0, -1.0, -1.0], np.float32), 4)  # a mirrored leg's thigh and calf
+    robot = robot_consts(q_init=q_init, kp=kp, kd=kd, effort_limit=eff, joint_sign=sign)
     q_ref = np.tile(q0, (n, 1)) + RNG.normal(size=(n, nj)).astype(np.float32)  # one reference per world
     wp.launch(actuation.pd_control_kernel, dim=(n, nj),
               inputs=[wpa(joint_q), wpa(joint_qd), joints, robot, wpa(q_ref), wpa(act), 0.5, wpa(gains), jf, tq],
@@ -294,7 +297,8 @@ def test_pd_control_matches_numpy_and_clips():
     qv = joint_q.reshape(n, cs)[:, p2c]
     qdv = joint_qd.reshape(n, ds)[:, p2d]
     leg = np.arange(nj) // 3
-    tau = gains[:, 3 * leg + 2] * (kp * gains[:, 3 * leg] * (q_ref + 0.5 * act - qv) - kd * gains[:, 3 * leg + 1] * qdv)
+    q_target = q_ref + 0.5 * sign * act
+    tau = gains[:, 3 * leg + 2] * (kp * gains[:, 3 * leg] * (q_target - qv) - kd * gains[:, 3 * leg + 1] * qdv)
     tau = np.clip(tau, -eff, eff)
     np.testing.assert_allclose(tq.numpy(), tau, rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(jf.numpy().reshape(n, ds)[:, p2d], tau, rtol=1e-5, atol=1e-4)

@@ -285,6 +285,21 @@ def test_folded_posture_is_the_same_leg_geometry():
             assert sign * foot_angle == pytest.approx(-1.4, abs=2e-3), (name, leg.prefix)
 
 
+@pytest.mark.parametrize("name", ROBOTS)
+def test_policy_frame_reads_every_leg_as_a_go1_leg(name):
+    """Seen through joint_sign (the policy's frame), each robot's hind legs hold the front legs' folded pose, and
+    every leg stands thigh forward of the fold and calf bent back, as Go1's do: so a Go1 policy's fold and
+    unfold mean the same on each leg (ANYmal B's hind knees bend the other way in the robot's own frame)."""
+    spec = get_robot(name)
+    sign = np.asarray(spec.joint_sign)
+    assert set(sign.tolist()) <= {-1.0, 1.0}
+    q_init = (sign * np.asarray(spec.q_init)).reshape(4, 3)
+    q_stand = (sign * np.asarray(spec.q_stand)).reshape(4, 3)
+    np.testing.assert_allclose(q_init[2:], q_init[:2], atol=1e-9)
+    assert np.all(q_init[:, 1] > 1.0) and np.all(q_init[:, 2] < -2.0)
+    assert np.all(q_stand[:, 1] > 0.0) and np.all(q_stand[:, 2] < 0.0)
+
+
 def test_get_robot_names():
     assert ROBOTS == ("go1", "aliengo", "anymal_b", "spot")
     assert get_robot("Go1").name == "go1"

@@ -109,8 +109,9 @@ def test_the_observation_of_a_mirrored_state_is_the_mirrored_observation():
         obs = wp.zeros((n, NUM_OBS), dtype=float, device="cpu")
         grav = wp.zeros(n, dtype=wp.vec3, device="cpu")
         wp.launch(observations.observation_kernel, dim=n,
-                  inputs=[arr(qt, wp.quat), arr(om, wp.vec3), arr(qq), arr(qqd), arr(aa), arr(q0), scales,
-                          wp.zeros(n, dtype=int, device="cpu"), 0, obs, grav], device="cpu")
+                  inputs=[arr(qt, wp.quat), arr(om, wp.vec3), arr(qq), arr(qqd), arr(aa), arr(q0),
+                          arr(spec.joint_sign), scales, wp.zeros(n, dtype=int, device="cpu"), 0, obs, grav],
+                  device="cpu")
         out.append(torch.from_numpy(obs.numpy()))
     m = Mirror.for_robot(spec)
     torch.testing.assert_close(out[1], m.observations(out[0]), atol=2e-5, rtol=0)

@@ -371,9 +371,11 @@ def test_export_states_the_action_reference():
 
     cfg = TrainCfg()
     action = deployment_spec(cfg, get_robot("go1"))["action"]  # the default
-    assert action["reference"] == "current" and action["target"].startswith("q_target = q + action_scale * action")
+    assert action["reference"] == "current"
+    assert action["target"].startswith("q_target = q + action_scale * joint_sign * action")
     cfg.env.action_reference = "q_init"
-    assert deployment_spec(cfg, get_robot("go1"))["action"]["target"] == "q_target = q_init + action_scale * action"
+    target = deployment_spec(cfg, get_robot("go1"))["action"]["target"]
+    assert target == "q_target = q_init + action_scale * joint_sign * action"
 
 
 def test_rsl_rl_ppo_runs_on_our_env(small_env):

@@ -66,7 +66,8 @@ def pd_control_kernel(
     joint_f: wp.array[float],
     torques: wp.array2d[float],
 ):
-    """One substep of the joint PD loop. q* = q_ref[w] + s a (q_ref: EnvCfg.action_reference). ``gain_factors[w]``
+    """One substep of the joint PD loop. q* = q_ref[w] + s sign a (q_ref: EnvCfg.action_reference; sign: the
+    policy's sense of the joint, RobotSpec.joint_sign). ``gain_factors[w]``
     holds per leg (kp factor, kd factor, motor strength), 3 x 4 legs = the K_PD part of eta. Writes the generalized
     joint forces Newton applies and the applied torques (for rewards and torque plots)."""
     w, j = wp.tid()
@@ -77,7 +78,7 @@ def pd_control_kernel(
     if not (wp.isfinite(qv) and wp.isfinite(qdv)):
         qv = robot.q_init[j]
         qdv = 0.0
-    q_target = q_ref[w, j] + action_scale * actions[w, j]
+    q_target = q_ref[w, j] + action_scale * robot.joint_sign[j] * actions[w, j]
     tau = pd_torque(
         q_target, qv, qdv,
         robot.kp[j] * gain_factors[w, 3 * leg + 0],

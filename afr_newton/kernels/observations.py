@@ -39,6 +39,7 @@ def observation_kernel(
     qd: wp.array2d[float],
     actions: wp.array2d[float],
     q_init: wp.array[float],
+    joint_sign: wp.array[float],
     scales: ObservationScales,
     mask: wp.array[int],
     use_mask: int,
@@ -46,8 +47,9 @@ def observation_kernel(
     obs: wp.array2d[float],
     gravity_b: wp.array[wp.vec3],
 ):
-    """Write o_t. ``actions`` is the last applied raw action a_{t-1}. With ``use_mask`` only worlds
-    whose mask is set are written (the post-reset pass)."""
+    """Write o_t. ``actions`` is the last applied raw action a_{t-1}; joint angles and speeds are read in the
+    policy's sense of each joint (``joint_sign``, RobotSpec). With ``use_mask`` only worlds whose mask is set are
+    written (the post-reset pass)."""
     w = wp.tid()
     if use_mask != 0 and mask[w] == 0:
         return
@@ -60,8 +62,8 @@ def observation_kernel(
         obs[w, 3 + k] = g[k] * scales.gravity
     n = q.shape[1]
     for j in range(n):
-        obs[w, 6 + j] = (q[w, j] - q_init[j]) * scales.dof_pos
-        obs[w, 6 + n + j] = qd[w, j] * scales.dof_vel
+        obs[w, 6 + j] = joint_sign[j] * (q[w, j] - q_init[j]) * scales.dof_pos
+        obs[w, 6 + n + j] = joint_sign[j] * qd[w, j] * scales.dof_vel
         obs[w, 6 + 2 * n + j] = actions[w, j] * scales.action
 
 

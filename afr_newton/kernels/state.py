@@ -51,6 +51,7 @@ class RobotConsts:
     kp: wp.array[float]  # PD gains [N m / rad], [N m s / rad]
     kd: wp.array[float]
     effort_limit: wp.array[float]  # [N m]
+    joint_sign: wp.array[float]  # the policy's sense of each joint against the robot's (RobotSpec) [1]
     nominal_height: float  # base height when standing in q_stand [m]
 
 
