@@ -354,6 +354,9 @@ class EnvCfg:
     # gives none). Set for the training robot only: an evaluation on another robot uses that robot's gains.
     kp: float | None = None
     kd: float | None = None
+    # Joint limits narrowed to this robot's ranges (through joint_sign), ours: the policy's training robot in a
+    # zero-shot evaluation on another robot, so the legs stop where the policy learned they stop. None: the URDF's.
+    joint_range_robot: str | None = None
     history_length: int = 5  # H = 5 (Estimator Encoder section)
     rewards: RewardWeights = field(default_factory=RewardWeights)
     reward_params: RewardParams = field(default_factory=RewardParams)

@@ -207,7 +207,9 @@ def evaluation_env_cfg(train_env: EnvCfg, *, terrains=("all",), episodes: int = 
 
     env_cfg = copy.deepcopy(train_env)  # overrides of nested sections must not reach the policy's config
     if robot is not None and robot != env_cfg.robot:
-        env_cfg.robot, env_cfg.kp, env_cfg.kd = robot, None, None  # zero-shot: the other robot's own gains
+        # zero-shot: the other robot's own gains, its joints stopped at the training robot's ranges
+        env_cfg.joint_range_robot = env_cfg.robot
+        env_cfg.robot, env_cfg.kp, env_cfg.kd = robot, None, None
     env_cfg.device = device
     env_cfg.seed = seed
     env_cfg.randomization = randomization_preset(randomization)

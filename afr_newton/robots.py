@@ -261,6 +261,22 @@ def stand_pitch(name: str) -> float:
     return stance(get_robot(name))[1]
 
 
+def shared_joint_range(spec: RobotSpec, source: RobotSpec) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``spec``'s joint ranges cut to ``source``'s, joint by joint in the policy's frame (``joint_sign``), in
+    ``spec``'s own frame [rad]: the joint limits under which a policy trained on ``source`` meets the stops it
+    learned against."""
+    lo, hi = [], []
+    for k in range(len(spec.joint_names)):
+        s, t = spec.joint_sign[k], source.joint_sign[k]
+        src = sorted((s * t * source.joint_lower[k], s * t * source.joint_upper[k]))  # source's range, spec's frame
+        a, b = max(spec.joint_lower[k], src[0]), min(spec.joint_upper[k], src[1])
+        if a > b:
+            raise ValueError(f"{spec.name} joint {spec.joint_names[k]}: its range and {source.name}'s do not overlap")
+        lo.append(a)
+        hi.append(b)
+    return tuple(lo), tuple(hi)
+
+
 def soft_limits(spec: RobotSpec, fraction: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Joint limits shrunk about their middle to ``fraction`` of the range [rad] (legged_gym's soft limits)."""
     if not (0.0 < fraction <= 1.0):
@@ -273,4 +289,5 @@ def soft_limits(spec: RobotSpec, fraction: float) -> tuple[tuple[float, ...], tu
     return tuple(lo), tuple(hi)
 
 
-__all__ = ["ROBOTS", "RobotSpec", "compute_nominal_height", "get_robot", "soft_limits", "stance", "stand_pitch"]
+__all__ = ["ROBOTS", "RobotSpec", "compute_nominal_height", "get_robot", "soft_limits", "shared_joint_range",
+           "stance", "stand_pitch"]

@@ -29,7 +29,7 @@ import warp as wp
 
 from .config import EnvCfg
 from .kernels.contacts import ROLE_LEG, ROLE_TRUNK
-from .robots import RobotSpec
+from .robots import RobotSpec, get_robot, shared_joint_range
 from .terrain import TerrainGrid
 from .terrain.zones import CollisionZones, build_collision_zones
 
@@ -81,9 +81,10 @@ def _find_body(builder: newton.ModelBuilder, name: str) -> int:
     raise ValueError(f"body {name!r} not found in the robot model; its bodies are {builder.body_label}")
 
 
-def build_robot(spec: RobotSpec) -> tuple[newton.ModelBuilder, dict]:
+def build_robot(spec: RobotSpec, joint_range=None) -> tuple[newton.ModelBuilder, dict]:
     """One robot as a Newton builder, with our joint settings: effort control (no built-in drives; the
-    PD loop is ours), the registry's armature, no self collisions."""
+    PD loop is ours), the registry's armature, no self collisions; ``joint_range`` ((lower, upper) per policy
+    joint [rad]) in place of the URDF's limits where given."""
     robot = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
     robot.add_urdf(
@@ -105,6 +106,8 @@ def build_robot(spec: RobotSpec) -> tuple[newton.ModelBuilder, dict]:
         robot.joint_target_kd[d] = 0.0
         robot.joint_target_mode[d] = int(newton.JointTargetMode.NONE)
         robot.joint_effort_limit[d] = spec.effort_limit[j]
+        if joint_range is not None:
+            robot.joint_limit_lower[d], robot.joint_limit_upper[d] = joint_range[0][j], joint_range[1][j]
     info["policy_to_coord"] = np.asarray(coords, dtype=np.int32)
     info["policy_to_dof"] = np.asarray(dofs, dtype=np.int32)
     group = -np.ones(robot.body_count, dtype=np.int32)
@@ -161,7 +164,9 @@ def build_scene(cfg: EnvCfg, spec: RobotSpec, terrain: TerrainGrid, device: str)
     if cfg.randomization.friction.low <= TERRAIN_FRICTION:
         raise ValueError(f"DomainRandomization.friction must stay above the terrain's {TERRAIN_FRICTION} "
                          "(MuJoCo takes the larger friction of two geoms)")
-    robot, info = build_robot(spec)
+    shared = (None if cfg.joint_range_robot is None else
+              shared_joint_range(spec, get_robot(cfg.joint_range_robot)))
+    robot, info = build_robot(spec, shared)
     robot_shapes = robot.shape_count
     reach = robot_reach(robot)
     tc = cfg.terrain

@@ -11,7 +11,7 @@ import pytest
 
 from afr_newton import robots, urdf
 from afr_newton.config import RewardParams
-from afr_newton.robots import ROBOTS, get_robot
+from afr_newton.robots import ROBOTS, get_robot, shared_joint_range
 
 # Published figures, typed in again from ../shared/robots.md (independent of afr_newton/urdf.py).
 # hip: hip-joint position in the trunk (|x|, |y|, z); thigh: thigh-joint offset from the hip joint;
@@ -300,6 +300,18 @@ def test_policy_frame_reads_every_leg_as_a_go1_leg(name):
     assert np.all(q_stand[:, 1] > 0.0) and np.all(q_stand[:, 2] < 0.0)
 
 
+def test_shared_joint_range_is_the_overlap_in_the_policy_frame():
+    go1 = get_robot("go1")
+    lo, hi = shared_joint_range(get_robot("aliengo"), go1)
+    assert lo[0] == pytest.approx(-0.863, abs=1e-3) and hi[0] == pytest.approx(0.863, abs=1e-3)  # Aliengo's: 1.22
+    assert (lo[1], hi[1]) == pytest.approx((go1.joint_lower[1], 4.189), abs=1e-3)  # the two ranges' overlap
+    anymal = get_robot("anymal_b")
+    lo, hi = shared_joint_range(anymal, go1)
+    k = 7  # a hind thigh: mirrored, so Go1's range flipped
+    assert (lo[k], hi[k]) == pytest.approx((-go1.joint_upper[k], -go1.joint_lower[k]))
+    assert shared_joint_range(go1, go1) == (go1.joint_lower, go1.joint_upper)
+
+
 def test_get_robot_names():
     assert ROBOTS == ("go1", "aliengo", "anymal_b", "spot")
     assert get_robot("Go1").name == "go1"
@@ -492,3 +504,17 @@ def test_pd_gain_override_reaches_every_joint_and_leaves_the_registry():
     assert get_robot("go1", kd=0.5).kp == (30.0,) * 12
     with pytest.raises(ValueError, match="kp must be > 0"):
         get_robot("go1", kp=0.0)
+
+
+def test_a_transfer_robot_stops_at_the_training_robots_joint_range():
+    """EnvCfg.joint_range_robot reaches the Newton model: Aliengo's hips stop at Go1's +-0.863 rad, not its own
+    +-1.222; without it the URDF's limits stay."""
+    pytest.importorskip("newton")
+    from afr_newton.scene import build_robot
+
+    spec = get_robot("aliengo")
+    for shared, expect in ((None, spec.joint_upper[0]), (shared_joint_range(spec, get_robot("go1")), 0.863)):
+        robot, info = build_robot(spec, shared)
+        hip = int(info["policy_to_dof"][0])
+        assert robot.joint_limit_upper[hip] == pytest.approx(expect, abs=1e-3)
+        assert robot.joint_limit_lower[hip] == pytest.approx(-expect, abs=1e-3)
