@@ -53,3 +53,13 @@ def test_the_shipped_go1_afr_stands_a_go1_up_on_a_slope():
     assert "go1_afr" in policies.shipped_policies()
     row = evaluate_checkpoint("go1_afr", terrains=("slope",), episodes=16, device="cpu").rows[0]
     assert row.successes >= 11 and all(0.0 < t < 7.0 for t in row.recovery_times)
+
+
+def test_the_shipped_go1_flat_table2_stands_an_aliengo_up():
+    """assets/policies/go1_flat_table2 (a Go1 policy trained under Table II's masses; 73 % of 64 supine Aliengo starts
+    on flat ground, benchmarks/RESULTS.md part 34) transfers zero-shot: at least 5 of 16 evaluation episodes succeed
+    on an Aliengo (fewer has probability ~1e-2 at the 52 % lower bound of its two seeds)."""
+    from afr_newton.evaluate import evaluate_checkpoint
+
+    row = evaluate_checkpoint("go1_flat_table2", terrains=("flat",), episodes=16, robot="aliengo", device="cpu").rows[0]
+    assert row.successes >= 5 and all(0.0 < t < 7.0 for t in row.recovery_times)
