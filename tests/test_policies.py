@@ -58,7 +58,7 @@ def test_the_shipped_go1_afr_stands_a_go1_up_on_a_slope():
 def test_the_shipped_go1_flat_table2_stands_an_aliengo_up():
     """assets/policies/go1_flat_table2 (a Go1 policy trained under Table II's masses; 73 % of 64 supine Aliengo starts
     on flat ground, benchmarks/RESULTS.md part 34) transfers zero-shot: at least 5 of 16 evaluation episodes succeed
-    on an Aliengo (fewer has probability ~1e-2 at the 52 % lower bound of its two seeds)."""
+    on an Aliengo (fewer has probability ~1e-2 at 52 %)."""
     from afr_newton.evaluate import evaluate_checkpoint
 
     row = evaluate_checkpoint("go1_flat_table2", terrains=("flat",), episodes=16, robot="aliengo", device="cpu").rows[0]
