@@ -70,7 +70,7 @@ from .kernels import (
     terminations,
 )
 from .kernels.observations import CRITIC_DIM, ETA_DIM, HEIGHT_DIM, OBS_DIM
-from .robots import RobotSpec, get_robot
+from .robots import RobotSpec, get_robot, soft_limits
 from .scene import PARKED_HALF, PARKED_Z, Scene, build_scene
 from .terrain import TerrainGrid
 
@@ -183,13 +183,11 @@ class FallRecoveryEnv:
         self.kd = arr(spec.kd)
         self.effort_limit = arr(spec.effort_limit)
         self.qd_max = arr(spec.velocity_limit)
-        lo = np.asarray(spec.joint_lower, dtype=np.float64)
-        hi = np.asarray(spec.joint_upper, dtype=np.float64)
-        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * cfg.reward_params.soft_position_fraction
-        self.q_lower = arr(lo)
-        self.q_upper = arr(hi)
-        self.soft_lower = arr(mid - half)
-        self.soft_upper = arr(mid + half)
+        self.q_lower = arr(spec.joint_lower)
+        self.q_upper = arr(spec.joint_upper)
+        soft_lower, soft_upper = soft_limits(spec, cfg.reward_params.soft_position_fraction)
+        self.soft_lower = arr(soft_lower)
+        self.soft_upper = arr(soft_upper)
         self.reward_weights = arr(rewards.term_weights(self.reward_table, cfg.rewards))
         self.penalty_scale = 1.0  # see set_penalty_scale
 

@@ -77,7 +77,7 @@ class RobotSpec:
     nominal_height: float
     nominal_masses: tuple[float, float, float, float]
     total_mass: float
-    joint_sign: tuple[float, ...] = (1.0,) * 12
+    joint_sign: tuple[float, ...]
 
 
 # ---------------------------------------------------------------------------------------------------
